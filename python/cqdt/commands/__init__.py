@@ -1,0 +1,1 @@
+"""One module per `cqdt` subcommand (see cqdt.cli.COMMANDS)."""

@@ -1,0 +1,111 @@
+"""Frozen-dataclass configs and their command-line form.
+
+Every run is described by a frozen dataclass; this module turns one into argparse
+options (one per field, `help` from the field's metadata) and back, and saves the
+resolved config next to the outputs so a run can be reproduced or resumed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+from cqdt.errors import ConfigError
+from cqdt.io import atomic_write_text
+
+T = TypeVar("T")
+
+
+def field(default: Any, help: str, **kwargs: Any) -> Any:
+    """A dataclass field with a one-line help text used by the CLI."""
+    if isinstance(default, list | dict | tuple) and not isinstance(default, str):
+        value = default
+        return dataclasses.field(
+            default_factory=lambda: type(value)(value), metadata={"help": help}, **kwargs
+        )
+    return dataclasses.field(default=default, metadata={"help": help}, **kwargs)
+
+
+def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], True
+    return tp, False
+
+
+def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> None:
+    """Add one `--field-name` option per field of the dataclass `cls`."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        tp, optional = _unwrap_optional(hints[f.name])
+        flag = "--" + f.name.replace("_", "-")
+        default = (
+            f.default
+            if f.default is not dataclasses.MISSING
+            else (f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        )
+        help_text = f.metadata.get("help", "")
+        help_text = f"{help_text} (default: {default!r})"
+        origin = typing.get_origin(tp)
+        if tp is bool:
+            parser.add_argument(
+                flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
+                help=help_text,
+            )
+        elif origin in (list, tuple):
+            (elem,) = typing.get_args(tp)[:1]
+            parser.add_argument(flag, dest=f.name, type=elem, nargs="+", default=None,
+                                help=help_text)
+        elif origin is typing.Literal:
+            choices = typing.get_args(tp)
+            parser.add_argument(flag, dest=f.name, choices=choices, default=None, help=help_text)
+        else:
+            conv = (lambda s: None if s.lower() == "none" else float(s)) if (
+                optional and tp is float
+            ) else ((lambda s: None if s.lower() == "none" else int(s)) if (
+                optional and tp is int
+            ) else tp)
+            parser.add_argument(flag, dest=f.name, type=conv, default=None, help=help_text)
+
+
+def from_namespace(cls: type[T], ns: argparse.Namespace, base: T | None = None) -> T:
+    """Build `cls` from parsed options; unset options keep `base`'s (or the default) value."""
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    given = {k: v for k, v in vars(ns).items() if k in names and v is not None}
+    hints = typing.get_type_hints(cls)
+    for k, v in given.items():
+        if typing.get_origin(_unwrap_optional(hints[k])[0]) is tuple:
+            given[k] = tuple(v)
+    start = base if base is not None else cls()
+    return dataclasses.replace(start, **given)  # type: ignore[type-var]
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """A JSON-ready dict of a (possibly nested) dataclass config."""
+    return dataclasses.asdict(cfg)
+
+
+def save_config(cfg: Any, path: str | Path) -> None:
+    """Write the resolved config as JSON, atomically."""
+    atomic_write_text(Path(path), json.dumps(to_dict(cfg), indent=2, sort_keys=True) + "\n")
+
+
+def load_config(cls: type[T], path: str | Path) -> T:
+    """Read a config written by `save_config`; unknown keys are an error, missing keep defaults."""
+    data = json.loads(Path(path).read_text())
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = set(data) - names
+    if unknown:
+        raise ConfigError(f"{path}: unknown config keys {sorted(unknown)} for {cls.__name__}")
+    hints = typing.get_type_hints(cls)
+    for k, v in list(data.items()):
+        if isinstance(v, list) and typing.get_origin(_unwrap_optional(hints[k])[0]) is tuple:
+            data[k] = tuple(v)
+    return cls(**data)
