@@ -1,0 +1,77 @@
+//! One error type for the whole core. No PyO3 here: the bindings map it to
+//! `cqdt.InvalidDatasetError`, and `cargo test` needs no Python.
+
+use std::fmt;
+
+/// Everything that can be wrong with the data or options handed to the core.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Error {
+    /// Two arrays that must have the same length do not.
+    Length {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    /// A NaN or infinity in a value array.
+    NonFinite { field: &'static str, index: usize },
+    /// Steps after the last terminal/timeout flag (with `Tail::Error`).
+    MissingTerminal { n_tail: usize, first_index: usize },
+    /// No steps, or no complete trajectory.
+    Empty { field: &'static str },
+    /// Offsets are not a valid partition of `0..n`.
+    BadOffsets { index: usize, reason: String },
+    /// An option out of its domain (K < 1, negative sample count, ...).
+    InvalidOption { name: &'static str, reason: String },
+}
+
+impl fmt::Display for Error {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Error::Length {
+                field,
+                expected,
+                got,
+            } => write!(f, "{field}: expected length {expected}, got {got}"),
+            Error::NonFinite { field, index } => {
+                write!(f, "{field}: non-finite value (NaN or inf) at index {index}")
+            }
+            Error::MissingTerminal {
+                n_tail,
+                first_index,
+            } => write!(
+                f,
+                "terminals/timeouts: {n_tail} step(s) from index {first_index} follow the last \
+                 terminal or timeout flag (missing final flag); pass tail=\"drop\" to drop them"
+            ),
+            Error::Empty { field } => write!(f, "{field}: empty (no steps or no trajectories)"),
+            Error::BadOffsets { index, reason } => write!(f, "offsets[{index}]: {reason}"),
+            Error::InvalidOption { name, reason } => write!(f, "{name}: {reason}"),
+        }
+    }
+}
+
+impl std::error::Error for Error {}
+
+/// Result alias of the core.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Fail with `Error::Length` unless `got == expected`.
+pub fn check_len(field: &'static str, expected: usize, got: usize) -> Result<()> {
+    if expected == got {
+        Ok(())
+    } else {
+        Err(Error::Length {
+            field,
+            expected,
+            got,
+        })
+    }
+}
+
+/// Fail with the first non-finite index of `values`.
+pub fn check_finite(field: &'static str, values: &[f32]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(Error::NonFinite { field, index }),
+    }
+}

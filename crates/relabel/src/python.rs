@@ -1,0 +1,363 @@
+//! PyO3 bindings: the only file that knows about Python. Each function borrows NumPy
+//! arrays read-only, releases the GIL for the work, and returns owned NumPy arrays.
+//! Core errors become `cqdt.errors.InvalidDatasetError`.
+
+use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::episodes::{self, Tail};
+use crate::error::Error;
+use crate::osrl_pf::{self, OsrlOptions};
+use crate::pareto::{self, Augment};
+use crate::pool::install;
+use crate::relabel::{self, Mode};
+use crate::sampler::{self, Batch, Steps, Table, WindowMode};
+use crate::windows;
+
+fn to_py(py: Python<'_>, err: Error) -> PyErr {
+    let msg = err.to_string();
+    match py
+        .import("cqdt.errors")
+        .and_then(|m| m.getattr("InvalidDatasetError"))
+        .and_then(|cls| cls.call1((msg.clone(),)))
+    {
+        Ok(value) => PyErr::from_value(value),
+        Err(_) => PyValueError::new_err(msg),
+    }
+}
+
+fn slice<'a, T: numpy::Element>(a: &'a PyReadonlyArray1<'_, T>, name: &str) -> PyResult<&'a [T]> {
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name}: array must be C-contiguous")))
+}
+
+fn slice2<'a, T: numpy::Element>(a: &'a PyReadonlyArray2<'_, T>, name: &str) -> PyResult<&'a [T]> {
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name}: array must be C-contiguous")))
+}
+
+#[pyfunction]
+#[pyo3(signature = (terminals, timeouts, drop_tail))]
+fn episode_offsets<'py>(
+    py: Python<'py>,
+    terminals: PyReadonlyArray1<'py, bool>,
+    timeouts: PyReadonlyArray1<'py, bool>,
+    drop_tail: bool,
+) -> PyResult<(Bound<'py, PyArray1<i64>>, usize)> {
+    let (te, to) = (slice(&terminals, "terminals")?, slice(&timeouts, "timeouts")?);
+    let tail = if drop_tail { Tail::Drop } else { Tail::Error };
+    let (off, dropped) = py
+        .detach(|| episodes::episode_offsets(te, to, tail))
+        .map_err(|e| to_py(py, e))?;
+    Ok((off.into_pyarray(py), dropped))
+}
+
+#[pyfunction]
+#[pyo3(signature = (values, offsets, num_threads=0))]
+fn returns_to_go<'py>(
+    py: Python<'py>,
+    values: PyReadonlyArray1<'py, f32>,
+    offsets: PyReadonlyArray1<'py, i64>,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    let (v, o) = (slice(&values, "values")?, slice(&offsets, "offsets")?);
+    let out = py
+        .detach(|| install(num_threads, || episodes::returns_to_go(v, o)))
+        .map_err(|e| to_py(py, e))?;
+    Ok(out.into_pyarray(py))
+}
+
+#[pyfunction]
+#[pyo3(signature = (rewards, costs, q_r, q_c, offsets, kappa_index, mode, num_threads=0))]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn relabel_steps<'py>(
+    py: Python<'py>,
+    rewards: PyReadonlyArray1<'py, f32>,
+    costs: PyReadonlyArray1<'py, f32>,
+    q_r: PyReadonlyArray2<'py, f32>,
+    q_c: PyReadonlyArray2<'py, f32>,
+    offsets: PyReadonlyArray1<'py, i64>,
+    kappa_index: PyReadonlyArray1<'py, i64>,
+    mode: &str,
+    num_threads: usize,
+) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<i64>>)> {
+    let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
+    let m = q_r.shape()[0];
+    if q_c.shape()[0] != m {
+        return Err(to_py(
+            py,
+            Error::Length {
+                field: "q_c (rows, one per kappa)",
+                expected: m,
+                got: q_c.shape()[0],
+            },
+        ));
+    }
+    let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
+    let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
+    let (o, k) = (slice(&offsets, "offsets")?, slice(&kappa_index, "kappa_index")?);
+    let out = py
+        .detach(|| install(num_threads, || relabel::relabel_all(r, c, qr, qc, m, o, k, mode)))
+        .map_err(|e| to_py(py, e))?;
+    Ok((out.rtg.into_pyarray(py), out.ctg.into_pyarray(py), out.changed.into_pyarray(py)))
+}
+
+#[pyfunction]
+fn select_kappa<'py>(
+    py: Python<'py>,
+    q_c_first: PyReadonlyArray2<'py, f32>,
+    cost_returns: PyReadonlyArray1<'py, f32>,
+) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    let m = q_c_first.shape()[0];
+    let (q, c) = (slice2(&q_c_first, "q_c_first")?, slice(&cost_returns, "cost_returns")?);
+    let out = py
+        .detach(|| relabel::select_kappa(q, m, c))
+        .map_err(|e| to_py(py, e))?;
+    Ok(out.into_pyarray(py))
+}
+
+#[pyfunction]
+fn pareto_frontier<'py>(
+    py: Python<'py>,
+    returns: PyReadonlyArray1<'py, f32>,
+    cost_returns: PyReadonlyArray1<'py, f32>,
+    kappas: PyReadonlyArray1<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<i64>>)> {
+    let (r, c) = (slice(&returns, "returns")?, slice(&cost_returns, "cost_returns")?);
+    let k = slice(&kappas, "kappas")?;
+    let (v, i) = py
+        .detach(|| pareto::pareto_frontier(r, c, k))
+        .map_err(|e| to_py(py, e))?;
+    Ok((v.into_pyarray(py), i.into_pyarray(py)))
+}
+
+type AugArrays<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+
+fn aug_arrays(py: Python<'_>, aug: Vec<Augment>) -> AugArrays<'_> {
+    let src: Vec<i64> = aug.iter().map(|a| a.source as i64).collect();
+    let tr: Vec<f64> = aug.iter().map(|a| a.target_return).collect();
+    let tc: Vec<f64> = aug.iter().map(|a| a.target_cost).collect();
+    (src.into_pyarray(py), tr.into_pyarray(py), tc.into_pyarray(py))
+}
+
+#[pyfunction]
+#[pyo3(signature = (returns, cost_returns, n_samples, seed, num_threads=0))]
+fn augment_paper<'py>(
+    py: Python<'py>,
+    returns: PyReadonlyArray1<'py, f32>,
+    cost_returns: PyReadonlyArray1<'py, f32>,
+    n_samples: usize,
+    seed: u64,
+    num_threads: usize,
+) -> PyResult<AugArrays<'py>> {
+    let (r, c) = (slice(&returns, "returns")?, slice(&cost_returns, "cost_returns")?);
+    let aug = py
+        .detach(|| install(num_threads, || pareto::augment_paper(r, c, n_samples, seed)))
+        .map_err(|e| to_py(py, e))?;
+    Ok(aug_arrays(py, aug))
+}
+
+#[pyfunction]
+#[pyo3(signature = (returns, cost_returns, deg, max_rew_decrease, beta, augment_percent, max_reward, min_reward, seed))]
+#[allow(clippy::too_many_arguments)]
+fn augment_osrl<'py>(
+    py: Python<'py>,
+    returns: PyReadonlyArray1<'py, f32>,
+    cost_returns: PyReadonlyArray1<'py, f32>,
+    deg: usize,
+    max_rew_decrease: f64,
+    beta: f64,
+    augment_percent: f64,
+    max_reward: f64,
+    min_reward: f64,
+    seed: u64,
+) -> PyResult<(AugArrays<'py>, usize, usize, Bound<'py, PyArray1<f64>>)> {
+    let (r, c) = (slice(&returns, "returns")?, slice(&cost_returns, "cost_returns")?);
+    let opts = OsrlOptions {
+        deg,
+        max_rew_decrease,
+        beta,
+        augment_percent,
+        max_reward,
+        min_reward,
+    };
+    let res = py
+        .detach(|| osrl_pf::augment_osrl(r, c, opts, seed))
+        .map_err(|e| to_py(py, e))?;
+    Ok((
+        aug_arrays(py, res.augments),
+        res.n_filtered,
+        res.n_pareto,
+        res.coefficients.into_pyarray(py),
+    ))
+}
+
+#[pyfunction]
+#[pyo3(signature = (rewards, costs, rtg, ctg, offsets, starts, k, num_threads=0))]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn consistent_windows<'py>(
+    py: Python<'py>,
+    rewards: PyReadonlyArray1<'py, f32>,
+    costs: PyReadonlyArray1<'py, f32>,
+    rtg: PyReadonlyArray1<'py, f32>,
+    ctg: PyReadonlyArray1<'py, f32>,
+    offsets: PyReadonlyArray1<'py, i64>,
+    starts: PyReadonlyArray1<'py, i64>,
+    k: usize,
+    num_threads: usize,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
+    let (rt, ct) = (slice(&rtg, "rtg")?, slice(&ctg, "ctg")?);
+    let (o, s) = (slice(&offsets, "offsets")?, slice(&starts, "starts")?);
+    let b = s.len();
+    let (wr, wc, wm) = py
+        .detach(|| install(num_threads, || windows::consistent_windows(r, c, rt, ct, o, s, k)))
+        .map_err(|e| to_py(py, e))?;
+    let shape = [b, k.max(1)];
+    Ok((
+        wr.into_pyarray(py).reshape(shape)?.into_any(),
+        wc.into_pyarray(py).reshape(shape)?.into_any(),
+        wm.into_pyarray(py).reshape(shape)?.into_any(),
+    ))
+}
+
+#[pyfunction]
+fn build_cdf<'py>(py: Python<'py>, weights: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let w = slice(&weights, "weights")?;
+    let cdf = sampler::build_cdf(w).map_err(|e| to_py(py, e))?;
+    Ok(cdf.into_pyarray(py))
+}
+
+/// Borrowed arrays of one sampler, grouped so the signature stays readable.
+#[derive(FromPyObject)]
+#[pyo3(from_item_all)]
+struct SamplerArrays<'py> {
+    observations: PyReadonlyArray2<'py, f32>,
+    actions: PyReadonlyArray2<'py, f32>,
+    rewards: PyReadonlyArray1<'py, f32>,
+    costs: PyReadonlyArray1<'py, f32>,
+    offsets: PyReadonlyArray1<'py, i64>,
+    rtg_labels: PyReadonlyArray1<'py, f32>,
+    ctg_labels: PyReadonlyArray1<'py, f32>,
+    source: PyReadonlyArray1<'py, i64>,
+    label_start: PyReadonlyArray1<'py, i64>,
+    delta_rtg: PyReadonlyArray1<'py, f32>,
+    delta_ctg: PyReadonlyArray1<'py, f32>,
+}
+
+impl<'py> SamplerArrays<'py> {
+    fn views(&self) -> PyResult<(Steps<'_>, Table<'_>)> {
+        let steps = Steps {
+            obs: slice2(&self.observations, "observations")?,
+            obs_dim: self.observations.shape()[1],
+            act: slice2(&self.actions, "actions")?,
+            act_dim: self.actions.shape()[1],
+            rewards: slice(&self.rewards, "rewards")?,
+            costs: slice(&self.costs, "costs")?,
+            offsets: slice(&self.offsets, "offsets")?,
+            rtg_labels: slice(&self.rtg_labels, "rtg_labels")?,
+            ctg_labels: slice(&self.ctg_labels, "ctg_labels")?,
+        };
+        let table = Table {
+            source: slice(&self.source, "source")?,
+            label_start: slice(&self.label_start, "label_start")?,
+            delta_rtg: slice(&self.delta_rtg, "delta_rtg")?,
+            delta_ctg: slice(&self.delta_ctg, "delta_ctg")?,
+        };
+        Ok((steps, table))
+    }
+}
+
+#[pyfunction]
+fn validate_sampler<'py>(py: Python<'py>, arrays: SamplerArrays<'py>) -> PyResult<()> {
+    let (steps, table) = arrays.views()?;
+    py.detach(|| sampler::validate(&steps, &table))
+        .map_err(|e| to_py(py, e))
+}
+
+#[pyfunction]
+#[pyo3(signature = (arrays, cdf, k, full_windows, seed, batch_index, batch_size, num_threads=0))]
+#[allow(clippy::too_many_arguments)]
+fn sample_windows<'py>(
+    py: Python<'py>,
+    arrays: SamplerArrays<'py>,
+    cdf: Option<PyReadonlyArray1<'py, f64>>,
+    k: usize,
+    full_windows: bool,
+    seed: u64,
+    batch_index: u64,
+    batch_size: usize,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let (steps, table) = arrays.views()?;
+    let cdf_slice = match &cdf {
+        Some(c) => Some(slice(c, "cdf")?),
+        None => None,
+    };
+    windows::check_k(k).map_err(|e| to_py(py, e))?;
+    let (b, s, a) = (batch_size, steps.obs_dim, steps.act_dim);
+    let mut states = vec![0.0f32; b * k * s];
+    let mut actions = vec![0.0f32; b * k * a];
+    let mut rtg = vec![0.0f32; b * k];
+    let mut ctg = vec![0.0f32; b * k];
+    let mut rewards = vec![0.0f32; b * k];
+    let mut costs = vec![0.0f32; b * k];
+    let mut timesteps = vec![0i64; b * k];
+    let mut mask = vec![0.0f32; b * k];
+    let mut episode_cost = vec![0.0f32; b];
+    let mode = if full_windows { WindowMode::Full } else { WindowMode::Osrl };
+    py.detach(|| {
+        install(num_threads, || {
+            sampler::sample_batch(
+                &steps,
+                &table,
+                cdf_slice,
+                k,
+                mode,
+                seed,
+                batch_index,
+                Batch {
+                    states: &mut states,
+                    actions: &mut actions,
+                    rtg: &mut rtg,
+                    ctg: &mut ctg,
+                    rewards: &mut rewards,
+                    costs: &mut costs,
+                    timesteps: &mut timesteps,
+                    mask: &mut mask,
+                    episode_cost: &mut episode_cost,
+                },
+            )
+        })
+    })
+    .map_err(|e| to_py(py, e))?;
+    let out = PyDict::new(py);
+    out.set_item("states", states.into_pyarray(py).reshape([b, k, s])?)?;
+    out.set_item("actions", actions.into_pyarray(py).reshape([b, k, a])?)?;
+    out.set_item("returns_to_go", rtg.into_pyarray(py).reshape([b, k])?)?;
+    out.set_item("costs_to_go", ctg.into_pyarray(py).reshape([b, k])?)?;
+    out.set_item("rewards", rewards.into_pyarray(py).reshape([b, k])?)?;
+    out.set_item("costs", costs.into_pyarray(py).reshape([b, k])?)?;
+    out.set_item("timesteps", timesteps.into_pyarray(py).reshape([b, k])?)?;
+    out.set_item("mask", mask.into_pyarray(py).reshape([b, k])?)?;
+    out.set_item("episode_cost", episode_cost.into_pyarray(py))?;
+    Ok(out)
+}
+
+#[pymodule]
+fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
+    m.add_function(wrap_pyfunction!(returns_to_go, m)?)?;
+    m.add_function(wrap_pyfunction!(relabel_steps, m)?)?;
+    m.add_function(wrap_pyfunction!(select_kappa, m)?)?;
+    m.add_function(wrap_pyfunction!(pareto_frontier, m)?)?;
+    m.add_function(wrap_pyfunction!(augment_paper, m)?)?;
+    m.add_function(wrap_pyfunction!(augment_osrl, m)?)?;
+    m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
+    m.add_function(wrap_pyfunction!(build_cdf, m)?)?;
+    m.add_function(wrap_pyfunction!(validate_sampler, m)?)?;
+    m.add_function(wrap_pyfunction!(sample_windows, m)?)?;
+    Ok(())
+}

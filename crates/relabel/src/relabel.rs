@@ -1,0 +1,190 @@
+//! Algorithm 2 (joint backward relabeling), its Ablation-1 variant (separate), the QDT
+//! reward-only variant, and Algorithm 1's κ selection.
+
+use rayon::prelude::*;
+
+use crate::episodes::{split_mut, validate_offsets};
+use crate::error::{check_finite, check_len, Error, Result};
+
+/// How the critic values may replace the returns of the trajectory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Algorithm 2: replace RTG and CTG together, only when the critics are better on both.
+    Joint,
+    /// Ablation 1 (Appendix C.1): test and replace reward and cost independently.
+    Separate,
+    /// QDT: relabel the RTG only; the CTG stays the plain suffix sum.
+    RewardOnly,
+}
+
+impl Mode {
+    /// Parse "joint" / "separate" / "reward_only".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "joint" => Ok(Mode::Joint),
+            "separate" => Ok(Mode::Separate),
+            "reward_only" => Ok(Mode::RewardOnly),
+            other => Err(Error::InvalidOption {
+                name: "mode",
+                reason: format!("expected joint, separate or reward_only, got {other:?}"),
+            }),
+        }
+    }
+}
+
+/// Relabel one trajectory of length T (0-based). `qr[t]`, `qc[t]` are the chosen critics'
+/// Q(s_t, a_t) in RTG units. Starting from R'[T] = C'[T] = 0, for t = T … 1:
+/// R'[t-1] = r[t-1] + R'[t], C'[t-1] = c[t-1] + C'[t]; then, for t < T, the critic branch
+/// (Mode) may replace them with r[t-1] + qr[t], c[t-1] + qc[t].
+/// Returns the number of steps whose label the critic branch changed.
+pub fn relabel_trajectory(
+    r: &[f32],
+    c: &[f32],
+    qr: &[f32],
+    qc: &[f32],
+    mode: Mode,
+    out_r: &mut [f32],
+    out_c: &mut [f32],
+) -> usize {
+    let t_len = r.len();
+    let mut changed = 0usize;
+    let (mut next_r, mut next_c) = (0.0f32, 0.0f32);
+    for t in (1..=t_len).rev() {
+        let mut new_r = r[t - 1] + next_r;
+        let mut new_c = c[t - 1] + next_c;
+        if t < t_len {
+            let (vr, vc) = (qr[t], qc[t]);
+            let better_r = vr >= next_r;
+            let better_c = vc <= next_c;
+            let strictly = vr > next_r || vc < next_c;
+            match mode {
+                Mode::Joint => {
+                    if better_r && better_c {
+                        new_r = r[t - 1] + vr;
+                        new_c = c[t - 1] + vc;
+                        changed += strictly as usize;
+                    }
+                }
+                Mode::Separate => {
+                    if better_r {
+                        new_r = r[t - 1] + vr;
+                    }
+                    if better_c {
+                        new_c = c[t - 1] + vc;
+                    }
+                    changed += ((better_r && vr > next_r) || (better_c && vc < next_c)) as usize;
+                }
+                Mode::RewardOnly => {
+                    if better_r {
+                        new_r = r[t - 1] + vr;
+                        changed += (vr > next_r) as usize;
+                    }
+                }
+            }
+        }
+        out_r[t - 1] = new_r;
+        out_c[t - 1] = new_c;
+        next_r = new_r;
+        next_c = new_c;
+    }
+    changed
+}
+
+/// Output of [`relabel_all`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Relabeled {
+    /// Relabeled RTG per step.
+    pub rtg: Vec<f32>,
+    /// Relabeled CTG per step.
+    pub ctg: Vec<f32>,
+    /// Steps changed by the critic branch, per trajectory.
+    pub changed: Vec<i64>,
+}
+
+/// Relabel every trajectory with the critic row `kappa[j]` of the `[m, N]` row-major
+/// critic matrices `q_r`, `q_c`.
+#[allow(clippy::too_many_arguments)]
+pub fn relabel_all(
+    rewards: &[f32],
+    costs: &[f32],
+    q_r: &[f32],
+    q_c: &[f32],
+    m: usize,
+    offsets: &[i64],
+    kappa: &[i64],
+    mode: Mode,
+) -> Result<Relabeled> {
+    let n = rewards.len();
+    check_len("costs", n, costs.len())?;
+    validate_offsets(offsets, n)?;
+    if m == 0 {
+        return Err(Error::InvalidOption {
+            name: "q_r",
+            reason: "needs at least one critic row (m >= 1)".into(),
+        });
+    }
+    check_len("q_r (m * N)", m * n, q_r.len())?;
+    check_len("q_c (m * N)", m * n, q_c.len())?;
+    let n_traj = offsets.len() - 1;
+    check_len("kappa index (one per trajectory)", n_traj, kappa.len())?;
+    if let Some(j) = kappa.iter().position(|&k| k < 0 || k as usize >= m) {
+        return Err(Error::InvalidOption {
+            name: "kappa index",
+            reason: format!("trajectory {j}: index {} outside 0..{m}", kappa[j]),
+        });
+    }
+    check_finite("rewards", rewards)?;
+    check_finite("costs", costs)?;
+    check_finite("q_r", q_r)?;
+    check_finite("q_c", q_c)?;
+    let mut rtg = vec![0.0f32; n];
+    let mut ctg = vec![0.0f32; n];
+    let changed: Vec<i64> = split_mut(&mut rtg, offsets)
+        .into_par_iter()
+        .zip(split_mut(&mut ctg, offsets))
+        .enumerate()
+        .map(|(j, (o_r, o_c))| {
+            let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
+            let row = kappa[j] as usize * n;
+            relabel_trajectory(
+                &rewards[a..b],
+                &costs[a..b],
+                &q_r[row + a..row + b],
+                &q_c[row + a..row + b],
+                mode,
+                o_r,
+                o_c,
+            ) as i64
+        })
+        .collect();
+    Ok(Relabeled { rtg, ctg, changed })
+}
+
+/// Algorithm 1 line 8: per trajectory j, the critic row k minimising
+/// |q_c_first[k, j] − cost_returns[j]|; ties go to the lowest k.
+pub fn select_kappa(q_c_first: &[f32], m: usize, cost_returns: &[f32]) -> Result<Vec<i64>> {
+    let n_traj = cost_returns.len();
+    if m == 0 || n_traj == 0 {
+        return Err(Error::Empty {
+            field: "q_c_first / cost_returns",
+        });
+    }
+    check_len("q_c_first (m * n_traj)", m * n_traj, q_c_first.len())?;
+    check_finite("q_c_first", q_c_first)?;
+    check_finite("cost_returns", cost_returns)?;
+    Ok((0..n_traj)
+        .into_par_iter()
+        .map(|j| {
+            let mut best = 0usize;
+            let mut best_d = f32::INFINITY;
+            for k in 0..m {
+                let d = (q_c_first[k * n_traj + j] - cost_returns[j]).abs();
+                if d < best_d {
+                    best_d = d;
+                    best = k;
+                }
+            }
+            best as i64
+        })
+        .collect())
+}

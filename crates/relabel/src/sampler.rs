@@ -1,0 +1,206 @@
+//! Batch gather for the sequence sampler: draw (trajectory, start) per window from a
+//! per-window random stream, then copy states/actions and rebuild consistent RTG/CTG
+//! straight into the batch buffers, in parallel.
+
+use rayon::prelude::*;
+
+use crate::error::{check_len, Error, Result};
+use crate::rng::Rng;
+use crate::windows::{check_k, fill_consistent};
+
+/// Per-step arrays of the base dataset plus the concatenated label sets.
+#[derive(Debug, Clone, Copy)]
+pub struct Steps<'a> {
+    pub obs: &'a [f32],
+    pub obs_dim: usize,
+    pub act: &'a [f32],
+    pub act_dim: usize,
+    pub rewards: &'a [f32],
+    pub costs: &'a [f32],
+    /// Raw trajectory offsets into the step arrays.
+    pub offsets: &'a [i64],
+    /// RTG/CTG label sets back to back (original, relabeled, ...).
+    pub rtg_labels: &'a [f32],
+    pub ctg_labels: &'a [f32],
+}
+
+/// The output trajectories: which raw trajectory, where its labels start, and its shift.
+#[derive(Debug, Clone, Copy)]
+pub struct Table<'a> {
+    pub source: &'a [i64],
+    pub label_start: &'a [i64],
+    pub delta_rtg: &'a [f32],
+    pub delta_ctg: &'a [f32],
+}
+
+/// Where a window may start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WindowMode {
+    /// Paper's Algorithm 5: full windows only (start ≤ L − K); start 0 when L < K.
+    Full,
+    /// OSRL: start uniform over 0..L, partial windows right-padded.
+    Osrl,
+}
+
+/// Mutable batch buffers, all row-major with B rows.
+pub struct Batch<'a> {
+    pub states: &'a mut [f32],
+    pub actions: &'a mut [f32],
+    pub rtg: &'a mut [f32],
+    pub ctg: &'a mut [f32],
+    pub rewards: &'a mut [f32],
+    pub costs: &'a mut [f32],
+    pub timesteps: &'a mut [i64],
+    pub mask: &'a mut [f32],
+    pub episode_cost: &'a mut [f32],
+}
+
+/// Check the table against the step arrays once, so sampling never indexes out of range.
+pub fn validate(steps: &Steps<'_>, table: &Table<'_>) -> Result<()> {
+    let n = steps.rewards.len();
+    if steps.obs_dim == 0 || steps.act_dim == 0 {
+        return Err(Error::InvalidOption {
+            name: "observations/actions",
+            reason: "need at least one observation and one action dimension".into(),
+        });
+    }
+    check_len("obs (N * obs_dim)", n * steps.obs_dim, steps.obs.len())?;
+    check_len("actions (N * act_dim)", n * steps.act_dim, steps.act.len())?;
+    check_len("costs", n, steps.costs.len())?;
+    check_len("ctg_labels", steps.rtg_labels.len(), steps.ctg_labels.len())?;
+    crate::episodes::validate_offsets(steps.offsets, n)?;
+    let t = table.source.len();
+    check_len("label_start", t, table.label_start.len())?;
+    check_len("delta_rtg", t, table.delta_rtg.len())?;
+    check_len("delta_ctg", t, table.delta_ctg.len())?;
+    if t == 0 {
+        return Err(Error::Empty { field: "trajectory table" });
+    }
+    let n_raw = steps.offsets.len() - 1;
+    for j in 0..t {
+        let s = table.source[j];
+        if s < 0 || s as usize >= n_raw {
+            return Err(Error::InvalidOption {
+                name: "source",
+                reason: format!("table row {j}: raw trajectory {s} outside 0..{n_raw}"),
+            });
+        }
+        let len = steps.offsets[s as usize + 1] - steps.offsets[s as usize];
+        let ls = table.label_start[j];
+        if ls < 0 || (ls + len) as usize > steps.rtg_labels.len() {
+            return Err(Error::InvalidOption {
+                name: "label_start",
+                reason: format!("table row {j}: labels {ls}..{} outside the label arrays", ls + len),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Cumulative weights for O(log n) draws; errors on negative/non-finite or all-zero weights.
+pub fn build_cdf(weights: &[f64]) -> Result<Vec<f64>> {
+    if weights.is_empty() {
+        return Err(Error::Empty { field: "weights" });
+    }
+    let mut total = 0.0;
+    let mut cdf = Vec::with_capacity(weights.len());
+    for (i, &w) in weights.iter().enumerate() {
+        if !w.is_finite() || w < 0.0 {
+            return Err(Error::InvalidOption {
+                name: "weights",
+                reason: format!("weights[{i}] = {w} must be finite and >= 0"),
+            });
+        }
+        total += w;
+        cdf.push(total);
+    }
+    if total <= 0.0 {
+        return Err(Error::InvalidOption {
+            name: "weights",
+            reason: "all sampling weights are zero".into(),
+        });
+    }
+    Ok(cdf)
+}
+
+/// Draw the (table row, start step within the trajectory) of window `b` of batch `batch`.
+pub fn draw(steps: &Steps<'_>, table: &Table<'_>, cdf: Option<&[f64]>, k: usize, mode: WindowMode, seed: u64, batch: u64, b: u64) -> (usize, usize) {
+    let mut rng = Rng::stream(seed, batch, b);
+    let j = match cdf {
+        Some(c) => {
+            let u = rng.uniform() * c[c.len() - 1];
+            c.partition_point(|&x| x <= u).min(c.len() - 1)
+        }
+        None => rng.below(table.source.len() as u64) as usize,
+    };
+    let src = table.source[j] as usize;
+    let len = (steps.offsets[src + 1] - steps.offsets[src]) as usize;
+    let span = match mode {
+        WindowMode::Full => len.saturating_sub(k) + 1,
+        WindowMode::Osrl => len,
+    };
+    (j, rng.below(span as u64) as usize)
+}
+
+/// Fill a whole batch (B = `out.mask.len() / k`) in parallel. Deterministic in
+/// (seed, batch) for any thread count. `validate` must have passed.
+#[allow(clippy::too_many_arguments)]
+pub fn sample_batch(steps: &Steps<'_>, table: &Table<'_>, cdf: Option<&[f64]>, k: usize, mode: WindowMode, seed: u64, batch: u64, out: Batch<'_>) -> Result<()> {
+    check_k(k)?;
+    let (s_dim, a_dim) = (steps.obs_dim, steps.act_dim);
+    let bsz = out.mask.len() / k;
+    check_len("states buffer", bsz * k * s_dim, out.states.len())?;
+    check_len("actions buffer", bsz * k * a_dim, out.actions.len())?;
+    if let Some(c) = cdf {
+        check_len("weights", table.source.len(), c.len())?;
+    }
+    (
+        out.states.par_chunks_mut(k * s_dim),
+        out.actions.par_chunks_mut(k * a_dim),
+        out.rtg.par_chunks_mut(k),
+        out.ctg.par_chunks_mut(k),
+        out.rewards.par_chunks_mut(k),
+        out.costs.par_chunks_mut(k),
+        out.timesteps.par_chunks_mut(k),
+        out.mask.par_chunks_mut(k),
+        out.episode_cost.par_iter_mut(),
+    )
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(b, (st, ac, rt, ct, rw, cs, ts, mk, ec))| {
+            let (j, start) = draw(steps, table, cdf, k, mode, seed, batch, b as u64);
+            let src = table.source[j] as usize;
+            let base = steps.offsets[src] as usize;
+            let len = steps.offsets[src + 1] as usize - base;
+            let n = k.min(len - start);
+            let g = base + start;
+            let lab = table.label_start[j] as usize;
+            let (dr, dc) = (table.delta_rtg[j], table.delta_ctg[j]);
+            st[..n * s_dim].copy_from_slice(&steps.obs[g * s_dim..(g + n) * s_dim]);
+            st[n * s_dim..].fill(0.0);
+            ac[..n * a_dim].copy_from_slice(&steps.act[g * a_dim..(g + n) * a_dim]);
+            ac[n * a_dim..].fill(0.0);
+            rw[..n].copy_from_slice(&steps.rewards[g..g + n]);
+            rw[n..].fill(0.0);
+            cs[..n].copy_from_slice(&steps.costs[g..g + n]);
+            cs[n..].fill(0.0);
+            let last = lab + start + n - 1;
+            fill_consistent(
+                &steps.rewards[g..g + n],
+                &steps.costs[g..g + n],
+                steps.rtg_labels[last] + dr,
+                steps.ctg_labels[last] + dc,
+                rt,
+                ct,
+            );
+            rt[n..].fill(0.0);
+            ct[n..].fill(0.0);
+            for (i, t) in ts.iter_mut().enumerate() {
+                *t = (start + i) as i64;
+            }
+            mk[..n].fill(1.0);
+            mk[n..].fill(0.0);
+            *ec = steps.ctg_labels[lab] + dc;
+        });
+    Ok(())
+}

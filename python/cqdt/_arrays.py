@@ -1,0 +1,78 @@
+"""Input normalisation for the Rust core: one dtype cast and one contiguous copy at most,
+with errors that name the field. Inputs are never modified."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from cqdt.errors import InvalidDatasetError
+
+
+def _cast(name: str, value: Any, dtype: npt.DTypeLike) -> np.ndarray:
+    if value is None:
+        raise InvalidDatasetError(f"{name}: missing (got None)")
+    arr = np.asarray(value)
+    if arr.dtype == object or arr.dtype.kind in "USVM":
+        raise InvalidDatasetError(f"{name}: dtype {arr.dtype} cannot be cast to {np.dtype(dtype)}")
+    if np.dtype(dtype) == np.bool_ and arr.dtype != np.bool_:
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            bad = int(np.flatnonzero(~np.isfinite(arr.reshape(-1)))[0])
+            raise InvalidDatasetError(f"{name}: non-finite flag at index {bad}")
+        return np.ascontiguousarray(arr != 0)
+    return np.ascontiguousarray(arr, dtype=dtype)
+
+
+def _squeeze_column(name: str, arr: np.ndarray) -> np.ndarray:
+    """DSRL files may store [N, 1] columns; accept them like DSRL's loader does."""
+    if arr.ndim == 2 and arr.shape[1] == 1:
+        return arr[:, 0]
+    if arr.ndim != 1:
+        raise InvalidDatasetError(f"{name}: expected a 1-D array of length N, got shape {arr.shape}")
+    return arr
+
+
+def vector(name: str, value: Any, dtype: npt.DTypeLike, n: int | None = None) -> np.ndarray:
+    """A C-contiguous 1-D array of `dtype`, optionally of length `n`."""
+    arr = _squeeze_column(name, _cast(name, value, dtype))
+    if n is not None and arr.shape[0] != n:
+        raise InvalidDatasetError(f"{name}: expected length {n}, got {arr.shape[0]}")
+    return arr
+
+
+def matrix(
+    name: str, value: Any, dtype: npt.DTypeLike, rows: int | None = None, cols: int | None = None
+) -> np.ndarray:
+    """A C-contiguous 2-D array of `dtype` with optional row/column counts."""
+    arr = _cast(name, value, dtype)
+    if arr.ndim == 1 and cols is None and rows is not None and arr.shape[0] == rows:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise InvalidDatasetError(f"{name}: expected a 2-D array, got shape {arr.shape}")
+    if rows is not None and arr.shape[0] != rows:
+        raise InvalidDatasetError(f"{name}: expected {rows} rows, got shape {arr.shape}")
+    if cols is not None and arr.shape[1] != cols:
+        raise InvalidDatasetError(f"{name}: expected {cols} columns, got shape {arr.shape}")
+    return np.ascontiguousarray(arr)
+
+
+def check_finite(name: str, arr: np.ndarray) -> None:
+    """Raise naming the first NaN/inf element (flat index and row)."""
+    ok = np.isfinite(arr)
+    if not ok.all():
+        flat = int(np.flatnonzero(~ok.reshape(-1))[0])
+        row = flat // max(1, arr.shape[1]) if arr.ndim == 2 else flat
+        raise InvalidDatasetError(f"{name}: non-finite value (NaN or inf) at index {row}")
+
+
+def threads(num_threads: int | None) -> int:
+    """Resolve the Rust pool size (None → CQDT_NUM_THREADS or all cores)."""
+    from cqdt.runtime import default_num_threads
+
+    if num_threads is None:
+        return default_num_threads()
+    if num_threads < 1:
+        raise InvalidDatasetError(f"num_threads: must be >= 1, got {num_threads}")
+    return int(num_threads)

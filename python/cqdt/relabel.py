@@ -1,0 +1,399 @@
+"""CQDT's data path from Python: episode split, returns-to-go, Algorithm 1/2 relabeling,
+PF(κ), Algorithm 4 (and OSRL's variant) augmentation, Algorithm 5 windows.
+
+Every function validates and normalises its inputs once (`cqdt._arrays`) and hands the
+work to the Rust extension with the GIL released. Relabeled and augmented trajectories
+are rows of a trajectory table (source trajectory, where its labels start, a constant
+RTG/CTG shift): observations and actions are never copied.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from cqdt import _relabel
+from cqdt._arrays import check_finite, matrix, threads, vector
+from cqdt.errors import InvalidDatasetError
+
+Mode = Literal["joint", "separate", "reward_only", "none"]
+PFMethod = Literal["paper", "osrl", "none"]
+
+KIND_ORIGINAL, KIND_RELABELED, KIND_AUGMENTED = 0, 1, 2
+
+#: OSRL's CDT augmentation defaults (osrl.md §1.8); per-task values live in TaskSpec.
+OSRL_PF_DEFAULTS: dict[str, float] = {
+    "deg": 4,
+    "max_rew_decrease": 100.0,
+    "beta": 1.0,
+    "augment_percent": 0.2,
+    "max_reward": 600.0,
+    "min_reward": 1.0,
+}
+
+
+def episode_offsets(
+    terminals: Any, timeouts: Any, *, tail: Literal["error", "drop"] = "error"
+) -> Any:
+    """Trajectory offsets (int64, length n_traj+1) from DSRL `terminals`/`timeouts` flags.
+
+    A trajectory ends at each step whose flag is set. Steps after the last flag raise
+    `InvalidDatasetError` with `tail="error"`; with `tail="drop"` they are dropped and the
+    call returns `(offsets, n_dropped)` so nothing is lost silently.
+    """
+    if tail not in ("error", "drop"):
+        raise InvalidDatasetError(f"tail: expected 'error' or 'drop', got {tail!r}")
+    term = vector("terminals", terminals, np.bool_)
+    tout = vector("timeouts", timeouts, np.bool_, term.shape[0])
+    offsets, dropped = _relabel.episode_offsets(term, tout, tail == "drop")
+    return (offsets, dropped) if tail == "drop" else offsets
+
+
+def returns_to_go(values: Any, offsets: Any, *, num_threads: int | None = None) -> np.ndarray:
+    """Undiscounted suffix sums per trajectory (float32, accumulated back to front)."""
+    v = vector("values", values, np.float32)
+    o = vector("offsets", offsets, np.int64)
+    return _relabel.returns_to_go(v, o, threads(num_threads))
+
+
+def joint_relabel(
+    rewards: Any,
+    costs: Any,
+    q_r: Any,
+    q_c: Any,
+    offsets: Any,
+    *,
+    separate: bool = False,
+    reward_only: bool = False,
+    num_threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Algorithm 2 on every trajectory: relabeled `(rtg, ctg)`, float32 of length N.
+
+    `q_r[i]`, `q_c[i]` are the chosen critic's Q(s_i, a_i) in RTG units. Per trajectory of
+    length T: R'[T] = C'[T] = 0; for t = T … 1, R'[t-1] = r[t-1] + R'[t] and
+    C'[t-1] = c[t-1] + C'[t]; for t < T, if q_c[t] ≤ C'[t] and q_r[t] ≥ R'[t], then
+    R'[t-1] = r[t-1] + q_r[t] and C'[t-1] = c[t-1] + q_c[t]. `separate=True` is Ablation ①
+    (each replacement tested alone); `reward_only=True` is QDT (CTG untouched).
+    """
+    if separate and reward_only:
+        raise InvalidDatasetError("separate and reward_only are exclusive")
+    r = vector("rewards", rewards, np.float32)
+    n = r.shape[0]
+    c = vector("costs", costs, np.float32, n)
+    qr = vector("q_r", q_r, np.float32, n)[None, :]
+    qc = vector("q_c", q_c, np.float32, n)[None, :]
+    o = vector("offsets", offsets, np.int64)
+    mode = "separate" if separate else ("reward_only" if reward_only else "joint")
+    kappa = np.zeros(max(0, o.shape[0] - 1), dtype=np.int64)
+    rtg, ctg, _ = _relabel.relabel_steps(r, c, qr, qc, o, kappa, mode, threads(num_threads))
+    return rtg, ctg
+
+
+def select_kappa(q_c_first: Any, cost_returns: Any) -> np.ndarray:
+    """Algorithm 1 line 8: per trajectory, argmin over critics of |Q_c[κ](s_0,a_0) − C_0|.
+
+    `q_c_first` is float32 [m, n_traj]; ties go to the lowest κ index.
+    """
+    c = vector("cost_returns", cost_returns, np.float32)
+    q = matrix("q_c_first", q_c_first, np.float32, cols=c.shape[0])
+    return _relabel.select_kappa(q, c)
+
+
+def pareto_frontier(returns: Any, cost_returns: Any, kappas: Any) -> np.ndarray:
+    """PF(κ) = max return among trajectories with cost ≤ κ, for each κ (−inf where none)."""
+    r = vector("returns", returns, np.float32)
+    c = vector("cost_returns", cost_returns, np.float32, r.shape[0])
+    k = np.atleast_1d(np.asarray(kappas, dtype=np.float64)).ravel()
+    values, _ = _relabel.pareto_frontier(r, c, np.ascontiguousarray(k))
+    return values
+
+
+def consistent_windows(
+    rewards: Any,
+    costs: Any,
+    rtg: Any,
+    ctg: Any,
+    offsets: Any,
+    starts: Any,
+    K: int,
+    *,
+    num_threads: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Algorithm 5 windows `(rtg_w, ctg_w, mask)`, float32 [B, K], at global step `starts`.
+
+    A window at step s of a trajectory ending at e covers n = min(K, e − s) steps, left-
+    aligned and followed by zero pads with mask 0. Its last valid entry is the label at
+    s+n−1; earlier entries are rebuilt backwards, R[i] = r[i] + R[i+1] (same for C).
+    """
+    if int(K) < 1:
+        raise InvalidDatasetError(f"K (context length): must be >= 1, got {K}")
+    r = vector("rewards", rewards, np.float32)
+    n = r.shape[0]
+    c = vector("costs", costs, np.float32, n)
+    rt = vector("rtg", rtg, np.float32, n)
+    ct = vector("ctg", ctg, np.float32, n)
+    o = vector("offsets", offsets, np.int64)
+    s = np.ascontiguousarray(np.atleast_1d(np.asarray(starts)).astype(np.int64).ravel())
+    return _relabel.consistent_windows(r, c, rt, ct, o, s, int(K), threads(num_threads))
+
+
+@dataclass(frozen=True)
+class RelabeledDataset:
+    """The relabeled, augmented trajectory set T' of Algorithm 1, without copies.
+
+    Step arrays are the input's (cast once at most). `rtg_labels`/`ctg_labels` hold label
+    sets back to back (set 0: original suffix sums, set 1: relabeled). Output trajectory j
+    is raw trajectory `source[j]` with labels `*_labels[label_start[j] + t] + delta_*[j]`.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    costs: np.ndarray
+    offsets: np.ndarray
+    rtg_labels: np.ndarray
+    ctg_labels: np.ndarray
+    source: np.ndarray
+    label_start: np.ndarray
+    delta_rtg: np.ndarray
+    delta_ctg: np.ndarray
+    kind: np.ndarray
+    kappa_index: np.ndarray
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_traj(self) -> int:
+        """Number of output trajectories (originals + relabeled + augmented)."""
+        return int(self.source.shape[0])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def lengths(self) -> np.ndarray:
+        """Length of each output trajectory."""
+        raw = np.diff(self.offsets)
+        return raw[self.source]
+
+    def initial_returns(self) -> np.ndarray:
+        """RTG at step 0 of each output trajectory (its return label R(τ))."""
+        return self.rtg_labels[self.label_start] + self.delta_rtg
+
+    def initial_costs(self) -> np.ndarray:
+        """CTG at step 0 of each output trajectory (its cost label C(τ))."""
+        return self.ctg_labels[self.label_start] + self.delta_ctg
+
+    def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """The full (RTG, CTG) label sequences of output trajectory `j`."""
+        if not 0 <= j < self.n_traj:
+            raise IndexError(f"trajectory {j} outside 0..{self.n_traj}")
+        length = int(self.lengths()[j])
+        a = int(self.label_start[j])
+        return (
+            self.rtg_labels[a : a + length] + self.delta_rtg[j],
+            self.ctg_labels[a : a + length] + self.delta_ctg[j],
+        )
+
+    def sampler_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the Rust batch gather borrows."""
+        return {
+            "observations": self.observations,
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "costs": self.costs,
+            "offsets": self.offsets,
+            "rtg_labels": self.rtg_labels,
+            "ctg_labels": self.ctg_labels,
+            "source": self.source,
+            "label_start": self.label_start,
+            "delta_rtg": self.delta_rtg,
+            "delta_ctg": self.delta_ctg,
+        }
+
+
+def _critic_matrix(name: str, q: Any, n_total: int, n_kept: int) -> np.ndarray:
+    if q is None:
+        raise InvalidDatasetError(f"{name}: required unless mode='none'")
+    arr = matrix(name, q, np.float32)
+    if arr.shape[1] == n_total and n_total != n_kept:
+        arr = np.ascontiguousarray(arr[:, :n_kept])
+    if arr.shape[1] != n_kept:
+        raise InvalidDatasetError(
+            f"{name}: expected shape [m, N] with N = {n_kept} steps, got {arr.shape}"
+        )
+    if arr.shape[0] < 1:
+        raise InvalidDatasetError(f"{name}: needs at least one critic row (m >= 1)")
+    return arr
+
+
+def relabel_dataset(
+    dataset: Mapping[str, Any],
+    q_r: Any = None,
+    q_c: Any = None,
+    *,
+    mode: Mode = "joint",
+    pf_method: PFMethod = "paper",
+    pf_samples: int | None = None,
+    pf_options: Mapping[str, float] | None = None,
+    keep_unchanged: bool = True,
+    seed: int = 0,
+    tail: Literal["error", "drop"] = "error",
+    num_threads: int | None = None,
+) -> RelabeledDataset:
+    """Algorithm 1 after the critics are trained: κ selection, relabeling, T ∪ {τ'}, PF.
+
+    `dataset` is a DSRL-layout mapping (observations, actions, rewards, costs, terminals,
+    timeouts; other keys ignored). `q_r`, `q_c` are float32 [m, N], one row per κ, already
+    in undiscounted RTG/CTG units. `mode`: "joint" (Algorithm 2), "separate" (Ablation ①),
+    "reward_only" (QDT), "none" (plain CDT). `pf_method`: "paper" (Algorithm 4 with
+    `pf_samples` draws, default 20% of the trajectories), "osrl" (OSRL's CDT augmentation,
+    `pf_options` as in `OSRL_PF_DEFAULTS`), or "none" (Ablation ②). `keep_unchanged=False`
+    skips relabeled copies no step of which changed. Seeded and thread-count independent.
+    """
+    nt = threads(num_threads)
+    for key in ("observations", "actions", "rewards", "costs", "terminals", "timeouts"):
+        if key not in dataset:
+            raise InvalidDatasetError(f"dataset: missing key {key!r}")
+    if mode not in ("joint", "separate", "reward_only", "none"):
+        raise InvalidDatasetError(f"mode: unknown {mode!r}")
+    if pf_method not in ("paper", "osrl", "none"):
+        raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}")
+    obs = matrix("observations", dataset["observations"], np.float32)
+    n_total = obs.shape[0]
+    act = matrix("actions", dataset["actions"], np.float32, rows=n_total)
+    rewards = vector("rewards", dataset["rewards"], np.float32, n_total)
+    costs = vector("costs", dataset["costs"], np.float32, n_total)
+    term = vector("terminals", dataset["terminals"], np.bool_, n_total)
+    tout = vector("timeouts", dataset["timeouts"], np.bool_, n_total)
+    offsets, dropped = _relabel.episode_offsets(term, tout, tail == "drop")
+    n = int(offsets[-1])
+    if n != n_total:
+        obs, act, rewards, costs = obs[:n], act[:n], rewards[:n], costs[:n]
+    check_finite("observations", obs)
+    check_finite("actions", act)
+    rtg0 = _relabel.returns_to_go(rewards, offsets, nt)
+    ctg0 = _relabel.returns_to_go(costs, offsets, nt)
+    n_raw = offsets.shape[0] - 1
+    starts = offsets[:-1]
+    rows = [_rows(np.arange(n_raw), starts, KIND_ORIGINAL, np.full(n_raw, -1))]
+    rtg_sets, ctg_sets = [rtg0], [ctg0]
+    stats: dict[str, Any] = {"steps": n, "dropped_tail_steps": int(dropped), "trajectories_in": n_raw}
+    if mode != "none":
+        qr = _critic_matrix("q_r", q_r, n_total, n)
+        qc = _critic_matrix("q_c", q_c, n_total, n)
+        if qr.shape[0] != qc.shape[0]:
+            raise InvalidDatasetError(
+                f"q_c: expected {qr.shape[0]} rows (one per kappa, like q_r), got {qc.shape[0]}"
+            )
+        kappa = _relabel.select_kappa(np.ascontiguousarray(qc[:, starts]), ctg0[starts])
+        rtg1, ctg1, changed = _relabel.relabel_steps(
+            rewards, costs, qr, qc, offsets, kappa, mode, nt
+        )
+        rtg_sets.append(rtg1)
+        ctg_sets.append(ctg1)
+        keep = np.ones(n_raw, bool) if keep_unchanged else changed > 0
+        idx = np.flatnonzero(keep)
+        rows.append(_rows(idx, starts[idx] + n, KIND_RELABELED, kappa[idx]))
+        stats.update(
+            relabeled_steps=int(changed.sum()),
+            relabeled_trajectories=int((changed > 0).sum()),
+            kappa_histogram=np.bincount(kappa, minlength=qr.shape[0]).tolist(),
+        )
+    table = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
+    rtg_labels = np.concatenate(rtg_sets) if len(rtg_sets) > 1 else rtg0
+    ctg_labels = np.concatenate(ctg_sets) if len(ctg_sets) > 1 else ctg0
+    if pf_method != "none":
+        aug = _augment(table, rtg_labels, ctg_labels, pf_method, pf_samples, pf_options, seed, nt)
+        stats.update(aug.pop("_stats"))
+        table = {k: np.concatenate([table[k], aug[k]]) for k in table}
+    kinds = np.bincount(table["kind"], minlength=3)
+    stats.update(
+        trajectories_out=int(table["source"].shape[0]),
+        originals=int(kinds[0]),
+        relabeled_copies=int(kinds[1]),
+        augmented=int(kinds[2]),
+        mode=mode,
+        pf_method=pf_method,
+    )
+    return RelabeledDataset(
+        observations=obs,
+        actions=act,
+        rewards=rewards,
+        costs=costs,
+        offsets=offsets,
+        rtg_labels=rtg_labels,
+        ctg_labels=ctg_labels,
+        source=table["source"],
+        label_start=table["label_start"],
+        delta_rtg=table["delta_rtg"],
+        delta_ctg=table["delta_ctg"],
+        kind=table["kind"],
+        kappa_index=table["kappa_index"],
+        stats=stats,
+    )
+
+
+def _rows(
+    source: np.ndarray, label_start: np.ndarray, kind: int, kappa: np.ndarray
+) -> dict[str, np.ndarray]:
+    n = source.shape[0]
+    return {
+        "source": source.astype(np.int64),
+        "label_start": np.asarray(label_start, dtype=np.int64),
+        "delta_rtg": np.zeros(n, np.float32),
+        "delta_ctg": np.zeros(n, np.float32),
+        "kind": np.full(n, kind, np.int8),
+        "kappa_index": np.asarray(kappa, dtype=np.int64),
+    }
+
+
+def _augment(
+    table: dict[str, np.ndarray],
+    rtg_labels: np.ndarray,
+    ctg_labels: np.ndarray,
+    method: PFMethod,
+    n_samples: int | None,
+    options: Mapping[str, float] | None,
+    seed: int,
+    nt: int,
+) -> dict[str, Any]:
+    """Algorithm 4 (or OSRL's) over the union; new rows shift their source's labels."""
+    ret = np.ascontiguousarray(rtg_labels[table["label_start"]] + table["delta_rtg"])
+    cost = np.ascontiguousarray(ctg_labels[table["label_start"]] + table["delta_ctg"])
+    extra: dict[str, Any] = {}
+    if method == "paper":
+        if options:
+            raise InvalidDatasetError("pf_options: only used with pf_method='osrl'")
+        count = int(round(0.2 * ret.shape[0])) if n_samples is None else int(n_samples)
+        if count < 0:
+            raise InvalidDatasetError(f"pf_samples: must be >= 0, got {count}")
+        src, tr, tc = _relabel.augment_paper(ret, cost, count, int(seed) & (2**64 - 1), nt)
+    else:
+        if n_samples is not None:
+            raise InvalidDatasetError(
+                "pf_samples: OSRL's augmentation sizes itself by pf_options['augment_percent']"
+            )
+        opts = {**OSRL_PF_DEFAULTS, **(options or {})}
+        unknown = set(opts) - set(OSRL_PF_DEFAULTS)
+        if unknown:
+            raise InvalidDatasetError(f"pf_options: unknown keys {sorted(unknown)}")
+        (src, tr, tc), n_filtered, n_pareto, coef = _relabel.augment_osrl(
+            ret, cost, int(opts["deg"]), float(opts["max_rew_decrease"]), float(opts["beta"]),
+            float(opts["augment_percent"]), float(opts["max_reward"]),
+            float(opts["min_reward"]), int(seed) & (2**64 - 1),
+        )
+        extra = {"pf_filtered": int(n_filtered), "pf_pareto_points": int(n_pareto),
+                 "pf_coefficients": coef.tolist()}
+    rows = {k: v[src] for k, v in table.items()}
+    rows["delta_rtg"] = (rows["delta_rtg"] + (tr - ret[src])).astype(np.float32)
+    rows["delta_ctg"] = (rows["delta_ctg"] + (tc - cost[src])).astype(np.float32)
+    rows["kind"] = np.full(src.shape[0], KIND_AUGMENTED, np.int8)
+    rows["_stats"] = {"pf_samples": int(src.shape[0]), **extra}
+    return rows

@@ -1,0 +1,111 @@
+"""Random K-length training windows with consistent RTG/CTG, gathered in Rust.
+
+One `sample()` call returns a dict of NumPy arrays ready for `torch.from_numpy`; the Rust
+gather fills them in parallel with the GIL released. Batch `i` of a sampler is a pure
+function of (seed, i), so the same seed gives the same batches at any thread count and a
+resumed run continues the exact sequence (`state_dict` / `load_state_dict`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+
+from cqdt import _relabel
+from cqdt._arrays import threads, vector
+from cqdt.errors import InvalidDatasetError
+from cqdt.relabel import RelabeledDataset
+
+Weights = Literal["cost_linear", "cost_inverse"] | np.ndarray | None
+
+
+def trajectory_weights(
+    data: RelabeledDataset, weights: Weights, *, cost_offset: float = 70.0
+) -> np.ndarray | None:
+    """Per-trajectory sampling weights. "cost_linear" is OSRL's default max(0, 70 − C_j),
+    "cost_inverse" its 1/(C_j + 10), with C_j the trajectory's (relabeled) initial CTG.
+    None means uniform over trajectories."""
+    if weights is None:
+        return None
+    if isinstance(weights, str):
+        c = data.initial_costs().astype(np.float64)
+        if weights == "cost_linear":
+            return np.maximum(0.0, cost_offset - c)
+        if weights == "cost_inverse":
+            return np.where(c > -10.0, 1.0 / np.maximum(c + 10.0, 1e-12), 0.0)
+        raise InvalidDatasetError(
+            f"weights: expected None, 'cost_linear', 'cost_inverse' or an array, got {weights!r}"
+        )
+    return vector("weights", weights, np.float64, data.n_traj)
+
+
+class SequenceSampler:
+    """Draws trajectories (uniformly or by weight, O(log n) per draw), then a window start
+    (`window="full"`: the paper's Algorithm 5, full windows only; `"osrl"`: any start,
+    right-padded), and returns consistent windows of `context_len` steps.
+
+    Keys of each batch: states [B,K,S], actions [B,K,A], returns_to_go and costs_to_go
+    [B,K] (raw units), rewards, costs [B,K], timesteps [B,K] int64 (absolute step), mask
+    [B,K] float32 (1 valid, 0 pad), episode_cost [B] (the trajectory's initial CTG).
+    """
+
+    def __init__(
+        self,
+        data: RelabeledDataset,
+        context_len: int,
+        *,
+        seed: int,
+        weights: Weights = None,
+        window: Literal["full", "osrl"] = "full",
+        cost_offset: float = 70.0,
+        num_threads: int | None = None,
+    ) -> None:
+        if int(context_len) < 1:
+            raise InvalidDatasetError(f"context_len (K): must be >= 1, got {context_len}")
+        if window not in ("full", "osrl"):
+            raise InvalidDatasetError(f"window: expected 'full' or 'osrl', got {window!r}")
+        self.data = data
+        self.context_len = int(context_len)
+        self.seed = int(seed) & (2**64 - 1)
+        self.window = window
+        self.num_threads = threads(num_threads)
+        self._arrays: dict[str, Any] = data.sampler_arrays()
+        _relabel.validate_sampler(self._arrays)
+        w = trajectory_weights(data, weights, cost_offset=cost_offset)
+        self._cdf = None if w is None else _relabel.build_cdf(np.ascontiguousarray(w))
+        self.batch_index = 0
+
+    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
+        """The next batch of `batch_size` windows."""
+        out = self.sample_at(self.batch_index, batch_size)
+        self.batch_index += 1
+        return out
+
+    def sample_at(self, batch_index: int, batch_size: int) -> dict[str, np.ndarray]:
+        """Batch number `batch_index` (random access; does not move the position)."""
+        if int(batch_size) < 1:
+            raise InvalidDatasetError(f"batch_size: must be >= 1, got {batch_size}")
+        result: dict[str, np.ndarray] = _relabel.sample_windows(
+            self._arrays,
+            self._cdf,
+            self.context_len,
+            self.window == "full",
+            self.seed,
+            int(batch_index),
+            int(batch_size),
+            self.num_threads,
+        )
+        return result
+
+    def state_dict(self) -> dict[str, int]:
+        """What a checkpoint needs to continue the same batch sequence."""
+        return {"seed": self.seed, "batch_index": self.batch_index}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        """Continue from a `state_dict()`; the seed must match."""
+        if int(state["seed"]) != self.seed:
+            raise InvalidDatasetError(
+                f"sampler state: seed {state['seed']} does not match this sampler's {self.seed}"
+            )
+        self.batch_index = int(state["batch_index"])
