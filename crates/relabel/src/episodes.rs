@@ -16,7 +16,11 @@ pub enum Tail {
 /// Offsets (`n_traj + 1` entries, `[0] == 0`, last == kept steps) of the trajectories that
 /// end at a step whose `terminals` or `timeouts` flag is set, and the number of dropped
 /// tail steps.
-pub fn episode_offsets(terminals: &[bool], timeouts: &[bool], tail: Tail) -> Result<(Vec<i64>, usize)> {
+pub fn episode_offsets(
+    terminals: &[bool],
+    timeouts: &[bool],
+    tail: Tail,
+) -> Result<(Vec<i64>, usize)> {
     check_len("timeouts", terminals.len(), timeouts.len())?;
     let n = terminals.len();
     if n == 0 {

@@ -78,7 +78,11 @@ pub fn grid_filter(returns: &[f64], costs: &[f64], seed: u64) -> Result<Vec<usiz
 /// Indices i with no j such that C_j ≤ C_i and R_j ≥ R_i with one strict (duplicates kept).
 pub fn pareto_set(returns: &[f64], costs: &[f64]) -> Vec<usize> {
     let mut order: Vec<usize> = (0..returns.len()).collect();
-    order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]).then(returns[b].total_cmp(&returns[a])));
+    order.sort_by(|&a, &b| {
+        costs[a]
+            .total_cmp(&costs[b])
+            .then(returns[b].total_cmp(&returns[a]))
+    });
     let mut kept = Vec::new();
     let mut best_prev = f64::NEG_INFINITY;
     let mut g = 0;
@@ -111,7 +115,13 @@ pub fn polyfit(x: &[f64], y: &[f64], deg: usize) -> Vec<f64> {
         .collect();
     let scale: Vec<f64> = a
         .iter()
-        .map(|col| col.iter().map(|v| v * v).sum::<f64>().sqrt().max(f64::MIN_POSITIVE))
+        .map(|col| {
+            col.iter()
+                .map(|v| v * v)
+                .sum::<f64>()
+                .sqrt()
+                .max(f64::MIN_POSITIVE)
+        })
         .collect();
     for (col, s) in a.iter_mut().zip(&scale) {
         col.iter_mut().for_each(|v| *v /= s);
@@ -141,7 +151,11 @@ pub fn polyfit(x: &[f64], y: &[f64], deg: usize) -> Vec<f64> {
     let mut coef = vec![0.0; cols];
     for k in (0..cols).rev() {
         let s: f64 = ((k + 1)..cols).map(|j| a[j][k] * coef[j]).sum();
-        coef[k] = if a[k][k].abs() > 1e-300 { (b[k] - s) / a[k][k] } else { 0.0 };
+        coef[k] = if a[k][k].abs() > 1e-300 {
+            (b[k] - s) / a[k][k]
+        } else {
+            0.0
+        };
     }
     coef.iter().zip(&scale).map(|(c, s)| c / s).collect()
 }
@@ -153,18 +167,26 @@ pub fn polyval(coef: &[f64], x: f64) -> f64 {
 
 fn min_max(v: &[f64]) -> (f64, f64) {
     v.iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        })
 }
 
 /// OSRL's `augmentation` over per-trajectory (return, cost) pairs; sources index the input.
-pub fn augment_osrl(returns: &[f32], costs: &[f32], opts: OsrlOptions, seed: u64) -> Result<OsrlResult> {
+pub fn augment_osrl(
+    returns: &[f32],
+    costs: &[f32],
+    opts: OsrlOptions,
+    seed: u64,
+) -> Result<OsrlResult> {
     check_len("cost_returns", returns.len(), costs.len())?;
     if returns.is_empty() {
         return Err(Error::Empty { field: "returns" });
     }
     check_finite("returns", returns)?;
     check_finite("cost_returns", costs)?;
-    if !(opts.augment_percent >= 0.0) || !(opts.beta > 0.0) {
+    let valid = opts.augment_percent >= 0.0 && opts.beta > 0.0;
+    if !valid {
         return Err(Error::InvalidOption {
             name: "pf_options",
             reason: "augment_percent must be >= 0 and beta > 0".into(),
@@ -192,7 +214,11 @@ pub fn augment_osrl(returns: &[f32], costs: &[f32], opts: OsrlOptions, seed: u64
     let mut rng = Rng::stream(seed, 0x7A6, 0);
     let targets: Vec<(f64, f64)> = (0..s)
         .map(|j| {
-            let cj = if s == 1 { cmin } else { cmin + (cmax - cmin) * j as f64 / (s - 1) as f64 };
+            let cj = if s == 1 {
+                cmin
+            } else {
+                cmin + (cmax - cmin) * j as f64 / (s - 1) as f64
+            };
             let lo = polyval(&coef, cj) + opts.min_reward;
             (cj, rng.uniform_range(lo, opts.max_reward))
         })

@@ -72,10 +72,17 @@ pub struct Augment {
 /// Algorithm 4 (paper): for i = 1..N draw κ_i ~ U(c_min, c_max), ρ_i ~ U(PF(κ_i), r_max),
 /// take τ* = argmax{R : C ≤ κ_i}, and relabel a copy of τ* to start at (ρ_i, κ_i).
 /// Sample i uses its own random stream, so the result is independent of thread count.
-pub fn augment_paper(returns: &[f32], costs: &[f32], n_samples: usize, seed: u64) -> Result<Vec<Augment>> {
+pub fn augment_paper(
+    returns: &[f32],
+    costs: &[f32],
+    n_samples: usize,
+    seed: u64,
+) -> Result<Vec<Augment>> {
     let frontier = Frontier::new(returns, costs)?;
     let (c_min, c_max) = frontier.cost_range();
-    let r_max = returns.iter().fold(f64::NEG_INFINITY, |a, &r| a.max(r as f64));
+    let r_max = returns
+        .iter()
+        .fold(f64::NEG_INFINITY, |a, &r| a.max(r as f64));
     Ok((0..n_samples)
         .into_par_iter()
         .map(|i| {
@@ -95,7 +102,11 @@ pub fn augment_paper(returns: &[f32], costs: &[f32], n_samples: usize, seed: u64
 }
 
 /// PF(κ) for each κ (−inf where no trajectory qualifies) and its argmax (−1 there).
-pub fn pareto_frontier(returns: &[f32], costs: &[f32], kappas: &[f64]) -> Result<(Vec<f64>, Vec<i64>)> {
+pub fn pareto_frontier(
+    returns: &[f32],
+    costs: &[f32],
+    kappas: &[f64],
+) -> Result<(Vec<f64>, Vec<i64>)> {
     let frontier = Frontier::new(returns, costs)?;
     if let Some(i) = kappas.iter().position(|k| k.is_nan()) {
         return Err(Error::NonFinite {

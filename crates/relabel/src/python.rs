@@ -2,7 +2,10 @@
 //! arrays read-only, releases the GIL for the work, and returns owned NumPy arrays.
 //! Core errors become `cqdt.errors.InvalidDatasetError`.
 
-use numpy::{IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -46,7 +49,10 @@ fn episode_offsets<'py>(
     timeouts: PyReadonlyArray1<'py, bool>,
     drop_tail: bool,
 ) -> PyResult<(Bound<'py, PyArray1<i64>>, usize)> {
-    let (te, to) = (slice(&terminals, "terminals")?, slice(&timeouts, "timeouts")?);
+    let (te, to) = (
+        slice(&terminals, "terminals")?,
+        slice(&timeouts, "timeouts")?,
+    );
     let tail = if drop_tail { Tail::Drop } else { Tail::Error };
     let (off, dropped) = py
         .detach(|| episodes::episode_offsets(te, to, tail))
@@ -82,7 +88,11 @@ fn relabel_steps<'py>(
     kappa_index: PyReadonlyArray1<'py, i64>,
     mode: &str,
     num_threads: usize,
-) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<f32>>, Bound<'py, PyArray1<i64>>)> {
+) -> PyResult<(
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<f32>>,
+    Bound<'py, PyArray1<i64>>,
+)> {
     let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
     let m = q_r.shape()[0];
     if q_c.shape()[0] != m {
@@ -97,11 +107,22 @@ fn relabel_steps<'py>(
     }
     let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
     let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
-    let (o, k) = (slice(&offsets, "offsets")?, slice(&kappa_index, "kappa_index")?);
+    let (o, k) = (
+        slice(&offsets, "offsets")?,
+        slice(&kappa_index, "kappa_index")?,
+    );
     let out = py
-        .detach(|| install(num_threads, || relabel::relabel_all(r, c, qr, qc, m, o, k, mode)))
+        .detach(|| {
+            install(num_threads, || {
+                relabel::relabel_all(r, c, qr, qc, m, o, k, mode)
+            })
+        })
         .map_err(|e| to_py(py, e))?;
-    Ok((out.rtg.into_pyarray(py), out.ctg.into_pyarray(py), out.changed.into_pyarray(py)))
+    Ok((
+        out.rtg.into_pyarray(py),
+        out.ctg.into_pyarray(py),
+        out.changed.into_pyarray(py),
+    ))
 }
 
 #[pyfunction]
@@ -111,7 +132,10 @@ fn select_kappa<'py>(
     cost_returns: PyReadonlyArray1<'py, f32>,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
     let m = q_c_first.shape()[0];
-    let (q, c) = (slice2(&q_c_first, "q_c_first")?, slice(&cost_returns, "cost_returns")?);
+    let (q, c) = (
+        slice2(&q_c_first, "q_c_first")?,
+        slice(&cost_returns, "cost_returns")?,
+    );
     let out = py
         .detach(|| relabel::select_kappa(q, m, c))
         .map_err(|e| to_py(py, e))?;
@@ -119,13 +143,17 @@ fn select_kappa<'py>(
 }
 
 #[pyfunction]
+#[allow(clippy::type_complexity)]
 fn pareto_frontier<'py>(
     py: Python<'py>,
     returns: PyReadonlyArray1<'py, f32>,
     cost_returns: PyReadonlyArray1<'py, f32>,
     kappas: PyReadonlyArray1<'py, f64>,
 ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<i64>>)> {
-    let (r, c) = (slice(&returns, "returns")?, slice(&cost_returns, "cost_returns")?);
+    let (r, c) = (
+        slice(&returns, "returns")?,
+        slice(&cost_returns, "cost_returns")?,
+    );
     let k = slice(&kappas, "kappas")?;
     let (v, i) = py
         .detach(|| pareto::pareto_frontier(r, c, k))
@@ -133,13 +161,21 @@ fn pareto_frontier<'py>(
     Ok((v.into_pyarray(py), i.into_pyarray(py)))
 }
 
-type AugArrays<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>);
+type AugArrays<'py> = (
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+);
 
 fn aug_arrays(py: Python<'_>, aug: Vec<Augment>) -> AugArrays<'_> {
     let src: Vec<i64> = aug.iter().map(|a| a.source as i64).collect();
     let tr: Vec<f64> = aug.iter().map(|a| a.target_return).collect();
     let tc: Vec<f64> = aug.iter().map(|a| a.target_cost).collect();
-    (src.into_pyarray(py), tr.into_pyarray(py), tc.into_pyarray(py))
+    (
+        src.into_pyarray(py),
+        tr.into_pyarray(py),
+        tc.into_pyarray(py),
+    )
 }
 
 #[pyfunction]
@@ -152,7 +188,10 @@ fn augment_paper<'py>(
     seed: u64,
     num_threads: usize,
 ) -> PyResult<AugArrays<'py>> {
-    let (r, c) = (slice(&returns, "returns")?, slice(&cost_returns, "cost_returns")?);
+    let (r, c) = (
+        slice(&returns, "returns")?,
+        slice(&cost_returns, "cost_returns")?,
+    );
     let aug = py
         .detach(|| install(num_threads, || pareto::augment_paper(r, c, n_samples, seed)))
         .map_err(|e| to_py(py, e))?;
@@ -174,7 +213,10 @@ fn augment_osrl<'py>(
     min_reward: f64,
     seed: u64,
 ) -> PyResult<(AugArrays<'py>, usize, usize, Bound<'py, PyArray1<f64>>)> {
-    let (r, c) = (slice(&returns, "returns")?, slice(&cost_returns, "cost_returns")?);
+    let (r, c) = (
+        slice(&returns, "returns")?,
+        slice(&cost_returns, "cost_returns")?,
+    );
     let opts = OsrlOptions {
         deg,
         max_rew_decrease,
@@ -213,7 +255,11 @@ fn consistent_windows<'py>(
     let (o, s) = (slice(&offsets, "offsets")?, slice(&starts, "starts")?);
     let b = s.len();
     let (wr, wc, wm) = py
-        .detach(|| install(num_threads, || windows::consistent_windows(r, c, rt, ct, o, s, k)))
+        .detach(|| {
+            install(num_threads, || {
+                windows::consistent_windows(r, c, rt, ct, o, s, k)
+            })
+        })
         .map_err(|e| to_py(py, e))?;
     let shape = [b, k.max(1)];
     Ok((
@@ -224,7 +270,10 @@ fn consistent_windows<'py>(
 }
 
 #[pyfunction]
-fn build_cdf<'py>(py: Python<'py>, weights: PyReadonlyArray1<'py, f64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+fn build_cdf<'py>(
+    py: Python<'py>,
+    weights: PyReadonlyArray1<'py, f64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let w = slice(&weights, "weights")?;
     let cdf = sampler::build_cdf(w).map_err(|e| to_py(py, e))?;
     Ok(cdf.into_pyarray(py))
@@ -307,7 +356,11 @@ fn sample_windows<'py>(
     let mut timesteps = vec![0i64; b * k];
     let mut mask = vec![0.0f32; b * k];
     let mut episode_cost = vec![0.0f32; b];
-    let mode = if full_windows { WindowMode::Full } else { WindowMode::Osrl };
+    let mode = if full_windows {
+        WindowMode::Full
+    } else {
+        WindowMode::Osrl
+    };
     py.detach(|| {
         install(num_threads, || {
             sampler::sample_batch(

@@ -74,7 +74,9 @@ pub fn validate(steps: &Steps<'_>, table: &Table<'_>) -> Result<()> {
     check_len("delta_rtg", t, table.delta_rtg.len())?;
     check_len("delta_ctg", t, table.delta_ctg.len())?;
     if t == 0 {
-        return Err(Error::Empty { field: "trajectory table" });
+        return Err(Error::Empty {
+            field: "trajectory table",
+        });
     }
     let n_raw = steps.offsets.len() - 1;
     for j in 0..t {
@@ -90,7 +92,10 @@ pub fn validate(steps: &Steps<'_>, table: &Table<'_>) -> Result<()> {
         if ls < 0 || (ls + len) as usize > steps.rtg_labels.len() {
             return Err(Error::InvalidOption {
                 name: "label_start",
-                reason: format!("table row {j}: labels {ls}..{} outside the label arrays", ls + len),
+                reason: format!(
+                    "table row {j}: labels {ls}..{} outside the label arrays",
+                    ls + len
+                ),
             });
         }
     }
@@ -123,8 +128,18 @@ pub fn build_cdf(weights: &[f64]) -> Result<Vec<f64>> {
     Ok(cdf)
 }
 
+#[allow(clippy::too_many_arguments)]
 /// Draw the (table row, start step within the trajectory) of window `b` of batch `batch`.
-pub fn draw(steps: &Steps<'_>, table: &Table<'_>, cdf: Option<&[f64]>, k: usize, mode: WindowMode, seed: u64, batch: u64, b: u64) -> (usize, usize) {
+pub fn draw(
+    steps: &Steps<'_>,
+    table: &Table<'_>,
+    cdf: Option<&[f64]>,
+    k: usize,
+    mode: WindowMode,
+    seed: u64,
+    batch: u64,
+    b: u64,
+) -> (usize, usize) {
     let mut rng = Rng::stream(seed, batch, b);
     let j = match cdf {
         Some(c) => {
@@ -145,7 +160,16 @@ pub fn draw(steps: &Steps<'_>, table: &Table<'_>, cdf: Option<&[f64]>, k: usize,
 /// Fill a whole batch (B = `out.mask.len() / k`) in parallel. Deterministic in
 /// (seed, batch) for any thread count. `validate` must have passed.
 #[allow(clippy::too_many_arguments)]
-pub fn sample_batch(steps: &Steps<'_>, table: &Table<'_>, cdf: Option<&[f64]>, k: usize, mode: WindowMode, seed: u64, batch: u64, out: Batch<'_>) -> Result<()> {
+pub fn sample_batch(
+    steps: &Steps<'_>,
+    table: &Table<'_>,
+    cdf: Option<&[f64]>,
+    k: usize,
+    mode: WindowMode,
+    seed: u64,
+    batch: u64,
+    out: Batch<'_>,
+) -> Result<()> {
     check_k(k)?;
     let (s_dim, a_dim) = (steps.obs_dim, steps.act_dim);
     let bsz = out.mask.len() / k;

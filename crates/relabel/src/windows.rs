@@ -11,7 +11,14 @@ use crate::episodes::validate_offsets;
 use crate::error::{check_finite, check_len, Error, Result};
 
 /// Fill the first `rewards.len()` slots of `out_r`/`out_c` backwards from the last labels.
-pub fn fill_consistent(rewards: &[f32], costs: &[f32], last_r: f32, last_c: f32, out_r: &mut [f32], out_c: &mut [f32]) {
+pub fn fill_consistent(
+    rewards: &[f32],
+    costs: &[f32],
+    last_r: f32,
+    last_c: f32,
+    out_r: &mut [f32],
+    out_c: &mut [f32],
+) {
     let n = rewards.len();
     if n == 0 {
         return;
@@ -49,11 +56,20 @@ pub fn consistent_windows(
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
     check_k(k)?;
     let n = rewards.len();
-    for (name, len) in [("costs", costs.len()), ("rtg", rtg.len()), ("ctg", ctg.len())] {
+    for (name, len) in [
+        ("costs", costs.len()),
+        ("rtg", rtg.len()),
+        ("ctg", ctg.len()),
+    ] {
         check_len(name, n, len)?;
     }
     validate_offsets(offsets, n)?;
-    for (name, v) in [("rewards", rewards), ("costs", costs), ("rtg", rtg), ("ctg", ctg)] {
+    for (name, v) in [
+        ("rewards", rewards),
+        ("costs", costs),
+        ("rtg", rtg),
+        ("ctg", ctg),
+    ] {
         check_finite(name, v)?;
     }
     if let Some(b) = starts.iter().position(|&s| s < 0 || s as usize >= n) {
@@ -66,7 +82,11 @@ pub fn consistent_windows(
     let mut out_r = vec![0.0f32; b * k];
     let mut out_c = vec![0.0f32; b * k];
     let mut mask = vec![0.0f32; b * k];
-    (out_r.par_chunks_mut(k), out_c.par_chunks_mut(k), mask.par_chunks_mut(k))
+    (
+        out_r.par_chunks_mut(k),
+        out_c.par_chunks_mut(k),
+        mask.par_chunks_mut(k),
+    )
         .into_par_iter()
         .zip(starts.par_iter())
         .for_each(|((o_r, o_c, m), &s)| {
@@ -75,7 +95,14 @@ pub fn consistent_windows(
             let end = offsets[traj + 1] as usize;
             let len = k.min(end - s);
             let last = s + len - 1;
-            fill_consistent(&rewards[s..s + len], &costs[s..s + len], rtg[last], ctg[last], o_r, o_c);
+            fill_consistent(
+                &rewards[s..s + len],
+                &costs[s..s + len],
+                rtg[last],
+                ctg[last],
+                o_r,
+                o_c,
+            );
             m[..len].iter_mut().for_each(|v| *v = 1.0);
         });
     Ok((out_r, out_c, mask))

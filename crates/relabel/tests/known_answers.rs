@@ -1,0 +1,158 @@
+//! Hand-worked known answers for each algorithm of the core.
+
+use cqdt_relabel::episodes::{episode_offsets, returns_to_go, Tail};
+use cqdt_relabel::error::Error;
+use cqdt_relabel::osrl_pf::{pareto_set, polyfit, polyval};
+use cqdt_relabel::pareto::{augment_paper, pareto_frontier, Frontier};
+use cqdt_relabel::relabel::{relabel_all, select_kappa, Mode};
+use cqdt_relabel::windows::consistent_windows;
+
+#[test]
+fn offsets_and_returns_to_go() {
+    let term = [false, false, true, false, false];
+    let tout = [false, false, false, false, true];
+    let (off, dropped) = episode_offsets(&term, &tout, Tail::Error).unwrap();
+    assert_eq!((off.clone(), dropped), (vec![0, 3, 5], 0));
+    let rtg = returns_to_go(&[1.0, 2.0, 3.0, 4.0, 5.0], &off).unwrap();
+    assert_eq!(rtg, vec![6.0, 5.0, 3.0, 9.0, 5.0]);
+}
+
+#[test]
+fn missing_final_flag_is_an_error_or_dropped() {
+    let term = [false, true, false];
+    let tout = [false, false, false];
+    let err = episode_offsets(&term, &tout, Tail::Error).unwrap_err();
+    assert_eq!(
+        err,
+        Error::MissingTerminal {
+            n_tail: 1,
+            first_index: 2
+        }
+    );
+    assert_eq!(
+        episode_offsets(&term, &tout, Tail::Drop).unwrap(),
+        (vec![0, 2], 1)
+    );
+    assert!(matches!(
+        episode_offsets(&[], &[], Tail::Error),
+        Err(Error::Empty { .. })
+    ));
+}
+
+/// r = [1,2,3], c = [1,0,1]; critics at t=1: (10, 0), at t=2: (4, 5).
+/// Joint: t=2 fails the cost test (5 > C'[2] = 1), t=1 passes: R'[0] = 1 + 10, C'[0] = 1 + 0.
+/// Separate: t=2 takes the reward only (4 ≥ 3): R'[1] = 6. QDT: rewards as separate, CTG plain.
+#[test]
+fn algorithm2_joint_separate_reward_only() {
+    let r = [1.0, 2.0, 3.0];
+    let c = [1.0, 0.0, 1.0];
+    let qr = [0.0, 10.0, 4.0];
+    let qc = [0.0, 0.0, 5.0];
+    let run = |mode| relabel_all(&r, &c, &qr, &qc, 1, &[0, 3], &[0], mode).unwrap();
+    let j = run(Mode::Joint);
+    assert_eq!(
+        (j.rtg, j.ctg, j.changed),
+        (vec![11.0, 5.0, 3.0], vec![1.0, 1.0, 1.0], vec![1])
+    );
+    let s = run(Mode::Separate);
+    assert_eq!(
+        (s.rtg, s.ctg, s.changed),
+        (vec![11.0, 6.0, 3.0], vec![1.0, 1.0, 1.0], vec![2])
+    );
+    let q = run(Mode::RewardOnly);
+    assert_eq!(
+        (q.rtg, q.ctg, q.changed),
+        (vec![11.0, 6.0, 3.0], vec![2.0, 1.0, 1.0], vec![2])
+    );
+}
+
+#[test]
+fn relabel_uses_each_trajectorys_chosen_row() {
+    // Two trajectories of length 2, two critic rows; trajectory 1 uses row 1.
+    let r = [1.0, 1.0, 1.0, 1.0];
+    let c = [0.0, 1.0, 0.0, 1.0];
+    let q_r = [0.0, 0.0, 0.0, 0.0, /* row 1 */ 0.0, 0.0, 0.0, 9.0];
+    let q_c = [0.0, 9.0, 0.0, 9.0, /* row 1 */ 0.0, 0.0, 0.0, 0.5];
+    let out = relabel_all(&r, &c, &q_r, &q_c, 2, &[0, 2, 4], &[0, 1], Mode::Joint).unwrap();
+    assert_eq!(out.rtg, vec![2.0, 1.0, 10.0, 1.0]);
+    assert_eq!(out.ctg, vec![1.0, 1.0, 0.5, 1.0]);
+    assert_eq!(out.changed, vec![0, 1]);
+}
+
+#[test]
+fn kappa_selection_and_ties() {
+    // m = 2 rows × 2 trajectories; trajectory 1 is a tie (|5−4| = |3−4|) → lowest index.
+    let q = [1.0, 5.0, 3.0, 3.0];
+    assert_eq!(select_kappa(&q, 2, &[2.9, 4.0]).unwrap(), vec![1, 0]);
+}
+
+#[test]
+fn pareto_frontier_queries() {
+    let returns = [5.0, 3.0, 8.0, 7.0];
+    let costs = [2.0, 1.0, 5.0, 5.0];
+    let (v, i) = pareto_frontier(&returns, &costs, &[0.0, 1.0, 2.0, 4.9, 5.0, 100.0]).unwrap();
+    assert_eq!(v, vec![f64::NEG_INFINITY, 3.0, 5.0, 5.0, 8.0, 8.0]);
+    assert_eq!(i, vec![-1, 1, 0, 0, 2, 2]);
+    assert_eq!(
+        Frontier::new(&returns, &costs).unwrap().cost_range(),
+        (1.0, 5.0)
+    );
+}
+
+#[test]
+fn paper_augmentation_targets_lie_above_the_frontier() {
+    let returns = [5.0, 3.0, 8.0, 7.0, 1.0];
+    let costs = [2.0, 1.0, 5.0, 5.0, 0.5];
+    let f = Frontier::new(&returns, &costs).unwrap();
+    let aug = augment_paper(&returns, &costs, 500, 3).unwrap();
+    assert_eq!(aug.len(), 500);
+    for a in &aug {
+        let (pf, idx) = f.query(a.target_cost).unwrap();
+        assert!((0.5..=5.0).contains(&a.target_cost));
+        assert!(a.target_return >= pf && a.target_return <= 8.0);
+        assert_eq!(
+            a.source, idx,
+            "source is the safe Pareto trajectory for the drawn cost"
+        );
+        assert!(costs[a.source] as f64 <= a.target_cost);
+    }
+    assert_eq!(aug, augment_paper(&returns, &costs, 500, 3).unwrap());
+    assert_ne!(aug, augment_paper(&returns, &costs, 500, 4).unwrap());
+}
+
+#[test]
+fn consistent_windows_known_answer() {
+    // One trajectory r = [1,2,3,4] with relabeled labels [20, 9, 7, 4].
+    let r = [1.0, 2.0, 3.0, 4.0];
+    let c = [0.0, 1.0, 0.0, 1.0];
+    let rtg = [20.0, 9.0, 7.0, 4.0];
+    let ctg = [5.0, 3.0, 1.0, 1.0];
+    let (wr, wc, m) = consistent_windows(&r, &c, &rtg, &ctg, &[0, 4], &[1, 3], 2).unwrap();
+    assert_eq!(wr, vec![9.0, 7.0, 4.0, 0.0]);
+    assert_eq!(wc, vec![2.0, 1.0, 1.0, 0.0]);
+    assert_eq!(m, vec![1.0, 1.0, 1.0, 0.0]);
+    assert!(consistent_windows(&r, &c, &rtg, &ctg, &[0, 4], &[0], 0).is_err());
+    assert!(consistent_windows(&r, &c, &rtg, &ctg, &[0, 4], &[4], 2).is_err());
+}
+
+#[test]
+fn pareto_set_keeps_duplicates_and_drops_dominated() {
+    let r = [5.0, 5.0, 4.0, 9.0, 9.0, 1.0];
+    let c = [1.0, 1.0, 1.0, 3.0, 4.0, 0.0];
+    assert_eq!(pareto_set(&r, &c), vec![0, 1, 3, 5]);
+}
+
+#[test]
+fn polyfit_recovers_a_quadratic() {
+    let x: Vec<f64> = (0..20).map(|i| i as f64 * 5.0).collect();
+    let y: Vec<f64> = x.iter().map(|&v| 2.0 * v * v - 3.0 * v + 1.0).collect();
+    let coef = polyfit(&x, &y, 2);
+    for (got, want) in coef.iter().zip([2.0, -3.0, 1.0]) {
+        assert!((got - want).abs() < 1e-6, "{coef:?}");
+    }
+    assert!((polyval(&coef, 7.0) - 78.0).abs() < 1e-6);
+    // Too few points: the degree drops to len − 1 (here a line through two points).
+    let line = polyfit(&[0.0, 1.0], &[1.0, 3.0], 4);
+    assert_eq!(line.len(), 2);
+    assert!((line[0] - 2.0).abs() < 1e-9 && (line[1] - 1.0).abs() < 1e-9);
+}

@@ -1,0 +1,162 @@
+//! Property tests: safe stays safe, dominated critics change nothing, windows are
+//! internally consistent, and results do not depend on the thread count.
+
+use cqdt_relabel::episodes::returns_to_go;
+use cqdt_relabel::pool::install;
+use cqdt_relabel::relabel::{relabel_all, Mode};
+use cqdt_relabel::sampler::{build_cdf, sample_batch, validate, Batch, Steps, Table, WindowMode};
+use cqdt_relabel::windows::consistent_windows;
+use proptest::prelude::*;
+
+/// A random dataset: trajectory lengths 1..12, rewards in [-2, 5], binary costs, critics.
+/// (offsets, rewards, costs, q_r, q_c).
+type Data = (Vec<i64>, Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>);
+
+fn dataset() -> impl Strategy<Value = Data> {
+    prop::collection::vec(1usize..12, 1..8).prop_flat_map(|lens| {
+        let n: usize = lens.iter().sum();
+        let mut offsets = vec![0i64];
+        for l in &lens {
+            offsets.push(offsets.last().unwrap() + *l as i64);
+        }
+        (
+            Just(offsets),
+            prop::collection::vec(-2.0f32..5.0, n),
+            prop::collection::vec(prop::bool::ANY.prop_map(|b| b as u8 as f32), n),
+            prop::collection::vec(-5.0f32..40.0, n),
+            prop::collection::vec(-1.0f32..10.0, n),
+        )
+    })
+}
+
+proptest! {
+    #[test]
+    fn relabeled_labels_dominate_the_originals((off, r, c, qr, qc) in dataset()) {
+        let rtg = returns_to_go(&r, &off).unwrap();
+        let ctg = returns_to_go(&c, &off).unwrap();
+        let kappa = vec![0i64; off.len() - 1];
+        for mode in [Mode::Joint, Mode::Separate] {
+            let out = relabel_all(&r, &c, &qr, &qc, 1, &off, &kappa, mode).unwrap();
+            for i in 0..r.len() {
+                prop_assert!(out.rtg[i] >= rtg[i], "mode {:?} step {}: {} < {}", mode, i, out.rtg[i], rtg[i]);
+                prop_assert!(out.ctg[i] <= ctg[i], "mode {:?} step {}: {} > {}", mode, i, out.ctg[i], ctg[i]);
+            }
+        }
+        let q = relabel_all(&r, &c, &qr, &qc, 1, &off, &kappa, Mode::RewardOnly).unwrap();
+        prop_assert_eq!(q.ctg, ctg);
+    }
+
+    #[test]
+    fn critics_that_never_dominate_change_nothing((off, r, c, _qr, _qc) in dataset()) {
+        let n = r.len();
+        let rtg = returns_to_go(&r, &off).unwrap();
+        let ctg = returns_to_go(&c, &off).unwrap();
+        let low = vec![-1e6f32; n];
+        let high = vec![1e6f32; n];
+        let kappa = vec![0i64; off.len() - 1];
+        // Cost critic always worse: joint never fires.
+        let out = relabel_all(&r, &c, &high, &high, 1, &off, &kappa, Mode::Joint).unwrap();
+        prop_assert_eq!(&out.rtg, &rtg);
+        prop_assert_eq!(&out.ctg, &ctg);
+        prop_assert!(out.changed.iter().all(|&x| x == 0));
+        // Both critics worse: no mode fires.
+        for mode in [Mode::Joint, Mode::Separate, Mode::RewardOnly] {
+            let out = relabel_all(&r, &c, &low, &high, 1, &off, &kappa, mode).unwrap();
+            prop_assert_eq!(&out.rtg, &rtg);
+            prop_assert_eq!(&out.ctg, &ctg);
+        }
+    }
+
+    #[test]
+    fn windows_are_internally_consistent((off, r, c, qr, qc) in dataset(), k in 1usize..6) {
+        let kappa = vec![0i64; off.len() - 1];
+        let lab = relabel_all(&r, &c, &qr, &qc, 1, &off, &kappa, Mode::Joint).unwrap();
+        let starts: Vec<i64> = (0..r.len() as i64).collect();
+        let (wr, wc, m) = consistent_windows(&r, &c, &lab.rtg, &lab.ctg, &off, &starts, k).unwrap();
+        for (b, &s) in starts.iter().enumerate() {
+            let s = s as usize;
+            let n = m[b * k..(b + 1) * k].iter().filter(|&&v| v == 1.0).count();
+            prop_assert!(n >= 1);
+            prop_assert_eq!(wr[b * k + n - 1], lab.rtg[s + n - 1]);
+            for i in 0..n - 1 {
+                prop_assert_eq!(wr[b * k + i], r[s + i] + wr[b * k + i + 1]);
+                prop_assert_eq!(wc[b * k + i], c[s + i] + wc[b * k + i + 1]);
+            }
+            for i in n..k {
+                prop_assert_eq!((wr[b * k + i], m[b * k + i]), (0.0, 0.0));
+            }
+        }
+    }
+
+    #[test]
+    fn results_equal_for_1_and_4_threads((off, r, c, qr, qc) in dataset()) {
+        let kappa = vec![0i64; off.len() - 1];
+        let one = install(1, || relabel_all(&r, &c, &qr, &qc, 1, &off, &kappa, Mode::Joint).unwrap());
+        let four = install(4, || relabel_all(&r, &c, &qr, &qc, 1, &off, &kappa, Mode::Joint).unwrap());
+        prop_assert_eq!(&one, &four);
+        let n = r.len();
+        let obs: Vec<f32> = (0..n * 3).map(|i| i as f32).collect();
+        let act: Vec<f32> = (0..n).map(|i| -(i as f32)).collect();
+        let n_traj = off.len() - 1;
+        let source: Vec<i64> = (0..n_traj as i64).collect();
+        let label_start: Vec<i64> = off[..n_traj].to_vec();
+        let zeros = vec![0.0f32; n_traj];
+        let steps = Steps { obs: &obs, obs_dim: 3, act: &act, act_dim: 1, rewards: &r, costs: &c,
+            offsets: &off, rtg_labels: &one.rtg, ctg_labels: &one.ctg };
+        let table = Table { source: &source, label_start: &label_start, delta_rtg: &zeros, delta_ctg: &zeros };
+        validate(&steps, &table).unwrap();
+        let weights: Vec<f64> = (0..n_traj).map(|j| (j % 3) as f64).collect();
+        let cdf = build_cdf(&weights).ok();
+        let gather = |threads: usize| {
+            let (b, k) = (16usize, 4usize);
+            let mut buf = (vec![0f32; b*k*3], vec![0f32; b*k], vec![0f32; b*k], vec![0f32; b*k],
+                vec![0f32; b*k], vec![0f32; b*k], vec![0i64; b*k], vec![0f32; b*k], vec![0f32; b]);
+            install(threads, || sample_batch(&steps, &table, cdf.as_deref(), k, WindowMode::Osrl, 9, 2, Batch {
+                states: &mut buf.0, actions: &mut buf.1, rtg: &mut buf.2, ctg: &mut buf.3,
+                rewards: &mut buf.4, costs: &mut buf.5, timesteps: &mut buf.6, mask: &mut buf.7,
+                episode_cost: &mut buf.8 }).unwrap());
+            buf
+        };
+        prop_assert_eq!(gather(1), gather(4));
+    }
+}
+
+#[test]
+fn zero_weight_trajectories_are_never_drawn() {
+    let off = [0i64, 2, 4, 6];
+    let r = [1.0f32; 6];
+    let obs = [0.0f32; 6];
+    let act = [0.0f32; 6];
+    let source = [0i64, 1, 2];
+    let label_start = [0i64, 2, 4];
+    let zeros = [0.0f32; 3];
+    let steps = Steps {
+        obs: &obs,
+        obs_dim: 1,
+        act: &act,
+        act_dim: 1,
+        rewards: &r,
+        costs: &r,
+        offsets: &off,
+        rtg_labels: &r,
+        ctg_labels: &r,
+    };
+    let table = Table {
+        source: &source,
+        label_start: &label_start,
+        delta_rtg: &zeros,
+        delta_ctg: &zeros,
+    };
+    let cdf = build_cdf(&[1.0, 0.0, 3.0]).unwrap();
+    let mut seen = [0usize; 3];
+    for b in 0..4000u64 {
+        let (j, _) =
+            cqdt_relabel::sampler::draw(&steps, &table, Some(&cdf), 2, WindowMode::Full, 5, 0, b);
+        seen[j] += 1;
+    }
+    assert_eq!(seen[1], 0);
+    assert!((800..1200).contains(&seen[0]), "{seen:?}");
+    assert!(build_cdf(&[0.0, 0.0]).is_err());
+    assert!(build_cdf(&[1.0, -1.0]).is_err());
+    assert!(build_cdf(&[f64::NAN]).is_err());
+}
