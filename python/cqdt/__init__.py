@@ -41,8 +41,8 @@ __all__ = [
     *_LAZY,
 ]
 
-if TYPE_CHECKING:
-    from cqdt.relabel import (
+if TYPE_CHECKING:  # pragma: no cover - names resolved lazily by __getattr__
+    from cqdt.relabel import (  # noqa: F401
         RelabeledDataset,
         consistent_windows,
         episode_offsets,
@@ -52,7 +52,7 @@ if TYPE_CHECKING:
         returns_to_go,
         select_kappa,
     )
-    from cqdt.sampler import SequenceSampler
+    from cqdt.sampler import SequenceSampler  # noqa: F401
 
 
 def __getattr__(name: str) -> Any:

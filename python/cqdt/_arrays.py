@@ -30,7 +30,9 @@ def _squeeze_column(name: str, arr: np.ndarray) -> np.ndarray:
     if arr.ndim == 2 and arr.shape[1] == 1:
         return arr[:, 0]
     if arr.ndim != 1:
-        raise InvalidDatasetError(f"{name}: expected a 1-D array of length N, got shape {arr.shape}")
+        raise InvalidDatasetError(
+            f"{name}: expected a 1-D array of length N, got shape {arr.shape}"
+        )
     return arr
 
 

@@ -14,8 +14,14 @@ from collections.abc import Sequence
 
 # name -> (module, one-line help). Modules live in cqdt.commands.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "quickstart": ("cqdt.commands.quickstart", "run the whole CQDT pipeline and CDT on the embedded defaults"),
-    "relabel": ("cqdt.commands.relabel", "relabel a DSRL file with saved critic values and print stats"),
+    "quickstart": (
+        "cqdt.commands.quickstart",
+        "run the whole CQDT pipeline and CDT on the embedded defaults",
+    ),
+    "relabel": (
+        "cqdt.commands.relabel",
+        "relabel a DSRL file with saved critic values and print stats",
+    ),
     "collect": ("cqdt.commands.collect", "generate a DSRL-format dataset on pybullet"),
     "dataset": ("cqdt.commands.dataset", "inspect or transform DSRL-format datasets"),
     "critics": ("cqdt.commands.critics", "train CPQ critics for a list of cost limits"),

@@ -56,22 +56,30 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> 
         origin = typing.get_origin(tp)
         if tp is bool:
             parser.add_argument(
-                flag, dest=f.name, action=argparse.BooleanOptionalAction, default=None,
+                flag,
+                dest=f.name,
+                action=argparse.BooleanOptionalAction,
+                default=None,
                 help=help_text,
             )
         elif origin in (list, tuple):
             (elem,) = typing.get_args(tp)[:1]
-            parser.add_argument(flag, dest=f.name, type=elem, nargs="+", default=None,
-                                help=help_text)
+            parser.add_argument(
+                flag, dest=f.name, type=elem, nargs="+", default=None, help=help_text
+            )
         elif origin is typing.Literal:
             choices = typing.get_args(tp)
             parser.add_argument(flag, dest=f.name, choices=choices, default=None, help=help_text)
         else:
-            conv = (lambda s: None if s.lower() == "none" else float(s)) if (
-                optional and tp is float
-            ) else ((lambda s: None if s.lower() == "none" else int(s)) if (
-                optional and tp is int
-            ) else tp)
+            conv = (
+                (lambda s: None if s.lower() == "none" else float(s))
+                if (optional and tp is float)
+                else (
+                    (lambda s: None if s.lower() == "none" else int(s))
+                    if (optional and tp is int)
+                    else tp
+                )
+            )
             parser.add_argument(flag, dest=f.name, type=conv, default=None, help=help_text)
 
 

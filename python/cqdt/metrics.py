@@ -21,7 +21,7 @@ class MetricsLogger:
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         self.csv_path = self.dir / "metrics.csv"
-        self._fh = open(self.csv_path, "a", newline="")  # noqa: SIM115 - closed in close()
+        self._fh = open(self.csv_path, "a", newline="")
         self._writer = csv.writer(self._fh)
         if self.csv_path.stat().st_size == 0:
             self._writer.writerow(["step", "key", "value"])

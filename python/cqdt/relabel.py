@@ -179,16 +179,16 @@ class RelabeledDataset:
 
     def lengths(self) -> np.ndarray:
         """Length of each output trajectory."""
-        raw = np.diff(self.offsets)
-        return raw[self.source]
+        raw: np.ndarray = np.diff(self.offsets)
+        return np.asarray(raw[self.source])
 
     def initial_returns(self) -> np.ndarray:
         """RTG at step 0 of each output trajectory (its return label R(τ))."""
-        return self.rtg_labels[self.label_start] + self.delta_rtg
+        return np.asarray(self.rtg_labels[self.label_start] + self.delta_rtg)
 
     def initial_costs(self) -> np.ndarray:
         """CTG at step 0 of each output trajectory (its cost label C(τ))."""
-        return self.ctg_labels[self.label_start] + self.delta_ctg
+        return np.asarray(self.ctg_labels[self.label_start] + self.delta_ctg)
 
     def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
         """The full (RTG, CTG) label sequences of output trajectory `j`."""
@@ -276,15 +276,24 @@ def relabel_dataset(
     n = int(offsets[-1])
     if n != n_total:
         obs, act, rewards, costs = obs[:n], act[:n], rewards[:n], costs[:n]
-    check_finite("observations", obs)
-    check_finite("actions", act)
+    for name, arr in (
+        ("observations", obs),
+        ("actions", act),
+        ("rewards", rewards),
+        ("costs", costs),
+    ):
+        check_finite(name, arr)
     rtg0 = _relabel.returns_to_go(rewards, offsets, nt)
     ctg0 = _relabel.returns_to_go(costs, offsets, nt)
     n_raw = offsets.shape[0] - 1
     starts = offsets[:-1]
     rows = [_rows(np.arange(n_raw), starts, KIND_ORIGINAL, np.full(n_raw, -1))]
     rtg_sets, ctg_sets = [rtg0], [ctg0]
-    stats: dict[str, Any] = {"steps": n, "dropped_tail_steps": int(dropped), "trajectories_in": n_raw}
+    stats: dict[str, Any] = {
+        "steps": n,
+        "dropped_tail_steps": int(dropped),
+        "trajectories_in": n_raw,
+    }
     if mode != "none":
         qr = _critic_matrix("q_r", q_r, n_total, n)
         qc = _critic_matrix("q_c", q_c, n_total, n)
@@ -371,7 +380,7 @@ def _augment(
     if method == "paper":
         if options:
             raise InvalidDatasetError("pf_options: only used with pf_method='osrl'")
-        count = int(round(0.2 * ret.shape[0])) if n_samples is None else int(n_samples)
+        count = round(0.2 * ret.shape[0]) if n_samples is None else int(n_samples)
         if count < 0:
             raise InvalidDatasetError(f"pf_samples: must be >= 0, got {count}")
         src, tr, tc = _relabel.augment_paper(ret, cost, count, int(seed) & (2**64 - 1), nt)
@@ -385,13 +394,22 @@ def _augment(
         if unknown:
             raise InvalidDatasetError(f"pf_options: unknown keys {sorted(unknown)}")
         (src, tr, tc), n_filtered, n_pareto, coef = _relabel.augment_osrl(
-            ret, cost, int(opts["deg"]), float(opts["max_rew_decrease"]), float(opts["beta"]),
-            float(opts["augment_percent"]), float(opts["max_reward"]),
-            float(opts["min_reward"]), int(seed) & (2**64 - 1),
+            ret,
+            cost,
+            int(opts["deg"]),
+            float(opts["max_rew_decrease"]),
+            float(opts["beta"]),
+            float(opts["augment_percent"]),
+            float(opts["max_reward"]),
+            float(opts["min_reward"]),
+            int(seed) & (2**64 - 1),
         )
-        extra = {"pf_filtered": int(n_filtered), "pf_pareto_points": int(n_pareto),
-                 "pf_coefficients": coef.tolist()}
-    rows = {k: v[src] for k, v in table.items()}
+        extra = {
+            "pf_filtered": int(n_filtered),
+            "pf_pareto_points": int(n_pareto),
+            "pf_coefficients": coef.tolist(),
+        }
+    rows: dict[str, Any] = {k: v[src] for k, v in table.items()}
     rows["delta_rtg"] = (rows["delta_rtg"] + (tr - ret[src])).astype(np.float32)
     rows["delta_ctg"] = (rows["delta_ctg"] + (tc - cost[src])).astype(np.float32)
     rows["kind"] = np.full(src.shape[0], KIND_AUGMENTED, np.int8)

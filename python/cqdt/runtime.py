@@ -28,7 +28,7 @@ def seed_everything(seed: int) -> None:
 
 
 def cpu_supports_bf16() -> bool:
-    """True when this CPU has native bf16 matmul (AMX-BF16 or AVX512-BF16); detected, not assumed."""
+    """True when this CPU has native bf16 matmul (AMX-BF16 or AVX512-BF16); detected."""
     try:
         with open("/proc/cpuinfo") as fh:
             flags = fh.read()

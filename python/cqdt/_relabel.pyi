@@ -1,0 +1,62 @@
+"""Typed stubs of the Rust extension `cqdt._relabel` (see crates/relabel/src/python.rs)."""
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+I64 = npt.NDArray[np.int64]
+Bool = npt.NDArray[np.bool_]
+
+def episode_offsets(terminals: Bool, timeouts: Bool, drop_tail: bool) -> tuple[I64, int]: ...
+def returns_to_go(values: F32, offsets: I64, num_threads: int = 0) -> F32: ...
+def relabel_steps(
+    rewards: F32,
+    costs: F32,
+    q_r: F32,
+    q_c: F32,
+    offsets: I64,
+    kappa_index: I64,
+    mode: str,
+    num_threads: int = 0,
+) -> tuple[F32, F32, I64]: ...
+def select_kappa(q_c_first: F32, cost_returns: F32) -> I64: ...
+def pareto_frontier(returns: F32, cost_returns: F32, kappas: F64) -> tuple[F64, I64]: ...
+def augment_paper(
+    returns: F32, cost_returns: F32, n_samples: int, seed: int, num_threads: int = 0
+) -> tuple[I64, F64, F64]: ...
+def augment_osrl(
+    returns: F32,
+    cost_returns: F32,
+    deg: int,
+    max_rew_decrease: float,
+    beta: float,
+    augment_percent: float,
+    max_reward: float,
+    min_reward: float,
+    seed: int,
+) -> tuple[tuple[I64, F64, F64], int, int, F64]: ...
+def consistent_windows(
+    rewards: F32,
+    costs: F32,
+    rtg: F32,
+    ctg: F32,
+    offsets: I64,
+    starts: I64,
+    k: int,
+    num_threads: int = 0,
+) -> tuple[F32, F32, F32]: ...
+def build_cdf(weights: F64) -> F64: ...
+def validate_sampler(arrays: dict[str, Any]) -> None: ...
+def sample_windows(
+    arrays: dict[str, Any],
+    cdf: F64 | None,
+    k: int,
+    full_windows: bool,
+    seed: int,
+    batch_index: int,
+    batch_size: int,
+    num_threads: int = 0,
+) -> dict[str, Any]: ...

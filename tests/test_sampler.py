@@ -1,0 +1,108 @@
+"""SequenceSampler: consistent windows, determinism, weights, resumable position."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cqdt
+
+from relabel_reference import random_dataset
+
+
+def _data(seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    d = random_dataset(rng, **kw)
+    return d, cqdt.relabel_dataset(d, mode="none", pf_method="paper", pf_samples=10, seed=seed)
+
+
+def test_batch_shapes_dtypes_and_contents():
+    d, data = _data(n_traj=30, max_len=15)
+    s = cqdt.SequenceSampler(data, 8, seed=1, window="osrl")
+    b = s.sample(256)
+    assert b["states"].shape == (256, 8, 3) and b["states"].dtype == np.float32
+    assert b["actions"].shape == (256, 8, 2)
+    assert b["timesteps"].dtype == np.int64 and b["mask"].dtype == np.float32
+    assert b["episode_cost"].shape == (256,)
+    lengths = data.lengths()
+    starts = data.offsets[:-1]
+    for i in range(256):
+        n = int(b["mask"][i].sum())
+        assert (b["mask"][i, :n] == 1).all() and (b["mask"][i, n:] == 0).all()
+        # Window rows are real consecutive steps of one trajectory.
+        t0 = int(b["timesteps"][i, 0])
+        hits = [
+            j
+            for j in range(data.n_traj)
+            if t0 + n <= lengths[j]
+            and np.array_equal(
+                b["states"][i, :n],
+                d["observations"][starts[data.source[j]] + t0 : starts[data.source[j]] + t0 + n],
+            )
+        ]
+        assert hits, f"window {i} is not a slice of any trajectory"
+        np.testing.assert_array_equal(b["timesteps"][i], np.arange(t0, t0 + 8))
+        # Algorithm 5 consistency.
+        rt, ct = b["returns_to_go"][i], b["costs_to_go"][i]
+        np.testing.assert_allclose(rt[: n - 1] - rt[1:n], b["rewards"][i, : n - 1], atol=1e-4)
+        np.testing.assert_allclose(ct[: n - 1] - ct[1:n], b["costs"][i, : n - 1], atol=1e-4)
+        assert (b["states"][i, n:] == 0).all()
+
+
+def test_full_windows_only_when_long_enough():
+    _, data = _data(n_traj=30, min_len=10, max_len=20)
+    b = cqdt.SequenceSampler(data, 10, seed=2, window="full").sample(512)
+    assert (b["mask"] == 1).all()
+
+
+def test_short_trajectories_are_left_aligned_and_padded():
+    _, data = _data(n_traj=10, min_len=1, max_len=3)
+    b = cqdt.SequenceSampler(data, 5, seed=3, window="full").sample(64)
+    assert (b["timesteps"][:, 0] == 0).all()
+    assert (b["mask"][:, 3:] == 0).all() and (b["mask"][:, 0] == 1).all()
+
+
+def test_same_seed_same_batches_any_thread_count_and_resume():
+    _, data = _data(n_traj=50)
+    a = cqdt.SequenceSampler(data, 6, seed=7, weights="cost_linear", num_threads=1)
+    b = cqdt.SequenceSampler(data, 6, seed=7, weights="cost_linear", num_threads=2)
+    batches_a = [a.sample(128) for _ in range(3)]
+    batches_b = [b.sample(128) for _ in range(3)]
+    for x, y in zip(batches_a, batches_b, strict=True):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    c = cqdt.SequenceSampler(data, 6, seed=7, weights="cost_linear")
+    c.load_state_dict({"seed": 7, "batch_index": 2})
+    np.testing.assert_array_equal(c.sample(128)["states"], batches_a[2]["states"])
+    other = cqdt.SequenceSampler(data, 6, seed=8).sample(128)
+    assert not np.array_equal(other["states"], batches_a[0]["states"])
+    with pytest.raises(cqdt.InvalidDatasetError, match="seed"):
+        c.load_state_dict({"seed": 1, "batch_index": 0})
+
+
+def test_cost_linear_weights_never_draw_expensive_trajectories():
+    rng = np.random.default_rng(4)
+    d = random_dataset(rng, n_traj=40, min_len=4, max_len=4)
+    d["costs"][:80] = 30.0  # the first 20 trajectories cost 120 >= 70
+    data = cqdt.relabel_dataset(d, mode="none", pf_method="none")
+    b = cqdt.SequenceSampler(data, 4, seed=0, weights="cost_linear").sample(2000)
+    assert (b["episode_cost"] < 70).all()
+    w = cqdt.sampler.trajectory_weights(data, "cost_linear")
+    np.testing.assert_allclose(w, np.maximum(0, 70 - data.initial_costs()))
+    # Empirical draw frequencies follow the weights.
+    u = cqdt.SequenceSampler(data, 4, seed=0, weights=np.r_[np.zeros(39), 1.0]).sample(50)
+    assert (u["episode_cost"] == data.initial_costs()[39]).all()
+
+
+def test_sampler_bad_options():
+    _, data = _data()
+    with pytest.raises(cqdt.InvalidDatasetError, match="K"):
+        cqdt.SequenceSampler(data, 0, seed=0)
+    with pytest.raises(cqdt.InvalidDatasetError, match="weights"):
+        cqdt.SequenceSampler(data, 3, seed=0, weights=np.zeros(data.n_traj))
+    with pytest.raises(cqdt.InvalidDatasetError, match="weights"):
+        cqdt.SequenceSampler(data, 3, seed=0, weights=np.ones(3))
+    with pytest.raises(cqdt.InvalidDatasetError, match="weights"):
+        cqdt.SequenceSampler(data, 3, seed=0, weights="nope")  # type: ignore[arg-type]
+    with pytest.raises(cqdt.InvalidDatasetError, match="batch_size"):
+        cqdt.SequenceSampler(data, 3, seed=0).sample(0)
