@@ -60,11 +60,17 @@ def matrix(
     return np.ascontiguousarray(arr)
 
 
-def check_finite(name: str, arr: np.ndarray) -> None:
-    """Raise naming the first NaN/inf element (flat index and row)."""
-    ok = np.isfinite(arr)
-    if not ok.all():
-        flat = int(np.flatnonzero(~ok.reshape(-1))[0])
+def check_finite(name: str, arr: np.ndarray, num_threads: int = 0) -> None:
+    """Raise naming the first NaN/inf element's row; float32 arrays are scanned in Rust
+    (parallel, no temporary), others with NumPy."""
+    if arr.dtype == np.float32 and arr.flags.c_contiguous:
+        from cqdt import _relabel
+
+        flat = _relabel.find_non_finite(arr.reshape(-1), num_threads)
+    else:
+        bad = np.flatnonzero(~np.isfinite(arr.reshape(-1)))
+        flat = int(bad[0]) if bad.size else None
+    if flat is not None:
         row = flat // max(1, arr.shape[1]) if arr.ndim == 2 else flat
         raise InvalidDatasetError(f"{name}: non-finite value (NaN or inf) at index {row}")
 

@@ -282,31 +282,33 @@ def relabel_dataset(
         ("rewards", rewards),
         ("costs", costs),
     ):
-        check_finite(name, arr)
-    rtg0 = _relabel.returns_to_go(rewards, offsets, nt)
-    ctg0 = _relabel.returns_to_go(costs, offsets, nt)
+        check_finite(name, arr, nt)
     n_raw = offsets.shape[0] - 1
     starts = offsets[:-1]
-    rows = [_rows(np.arange(n_raw), starts, KIND_ORIGINAL, np.full(n_raw, -1))]
-    rtg_sets, ctg_sets = [rtg0], [ctg0]
     stats: dict[str, Any] = {
         "steps": n,
         "dropped_tail_steps": int(dropped),
         "trajectories_in": n_raw,
     }
-    if mode != "none":
+    if mode == "none":
+        rtg0 = _relabel.returns_to_go(rewards, offsets, nt)
+        ctg0 = _relabel.returns_to_go(costs, offsets, nt)
+        rtg_labels, ctg_labels = rtg0, ctg0
+    else:
         qr = _critic_matrix("q_r", q_r, n_total, n)
         qc = _critic_matrix("q_c", q_c, n_total, n)
         if qr.shape[0] != qc.shape[0]:
             raise InvalidDatasetError(
                 f"q_c: expected {qr.shape[0]} rows (one per kappa, like q_r), got {qc.shape[0]}"
             )
-        kappa = _relabel.select_kappa(np.ascontiguousarray(qc[:, starts]), ctg0[starts])
-        rtg1, ctg1, changed = _relabel.relabel_steps(
-            rewards, costs, qr, qc, offsets, kappa, mode, nt
+        # One fused Rust pass: suffix sums, κ selection (Alg. 1 l. 8), Algorithm 2.
+        rtg0, ctg0, kappa, rtg1, ctg1, changed = _relabel.label_trajectories(
+            rewards, costs, qr, qc, offsets, mode, nt
         )
-        rtg_sets.append(rtg1)
-        ctg_sets.append(ctg1)
+        rtg_labels = np.concatenate([rtg0, rtg1])
+        ctg_labels = np.concatenate([ctg0, ctg1])
+    rows = [_rows(np.arange(n_raw), starts, KIND_ORIGINAL, np.full(n_raw, -1))]
+    if mode != "none":
         keep = np.ones(n_raw, bool) if keep_unchanged else changed > 0
         idx = np.flatnonzero(keep)
         rows.append(_rows(idx, starts[idx] + n, KIND_RELABELED, kappa[idx]))
@@ -316,8 +318,6 @@ def relabel_dataset(
             kappa_histogram=np.bincount(kappa, minlength=qr.shape[0]).tolist(),
         )
     table = {k: np.concatenate([r[k] for r in rows]) for k in rows[0]}
-    rtg_labels = np.concatenate(rtg_sets) if len(rtg_sets) > 1 else rtg0
-    ctg_labels = np.concatenate(ctg_sets) if len(ctg_sets) > 1 else ctg0
     if pf_method != "none":
         aug = _augment(table, rtg_labels, ctg_labels, pf_method, pf_samples, pf_options, seed, nt)
         stats.update(aug.pop("_stats"))

@@ -68,10 +68,29 @@ pub fn check_len(field: &'static str, expected: usize, got: usize) -> Result<()>
     }
 }
 
-/// Fail with the first non-finite index of `values`.
+/// Index of the first NaN/inf in `values`, scanning chunks in parallel (None if all finite).
+pub fn find_non_finite(values: &[f32]) -> Option<usize> {
+    use rayon::prelude::*;
+    const EXP: u32 = 0x7f80_0000;
+    const CHUNK: usize = 1 << 16;
+    values
+        .par_chunks(CHUNK)
+        .enumerate()
+        .filter(|(_, c)| !c.iter().fold(true, |ok, v| ok & (v.to_bits() & EXP != EXP)))
+        .map(|(i, c)| i * CHUNK + c.iter().position(|v| !v.is_finite()).unwrap_or(0))
+        .min()
+}
+
+/// Fail with the first non-finite index of `values`. The common all-finite case is a
+/// branch-free (vectorised) pass over the bit patterns; the index is searched only on failure.
 pub fn check_finite(field: &'static str, values: &[f32]) -> Result<()> {
-    match values.iter().position(|v| !v.is_finite()) {
-        None => Ok(()),
-        Some(index) => Err(Error::NonFinite { field, index }),
+    const EXP: u32 = 0x7f80_0000;
+    let all_finite = values
+        .chunks(1024)
+        .all(|c| c.iter().fold(true, |ok, v| ok & (v.to_bits() & EXP != EXP)));
+    if all_finite {
+        return Ok(());
     }
+    let index = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
+    Err(Error::NonFinite { field, index })
 }

@@ -125,6 +125,56 @@ fn relabel_steps<'py>(
     ))
 }
 
+type F32Array<'py> = Bound<'py, PyArray1<f32>>;
+
+#[pyfunction]
+#[pyo3(signature = (rewards, costs, q_r, q_c, offsets, mode, num_threads=0))]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn label_trajectories<'py>(
+    py: Python<'py>,
+    rewards: PyReadonlyArray1<'py, f32>,
+    costs: PyReadonlyArray1<'py, f32>,
+    q_r: PyReadonlyArray2<'py, f32>,
+    q_c: PyReadonlyArray2<'py, f32>,
+    offsets: PyReadonlyArray1<'py, i64>,
+    mode: &str,
+    num_threads: usize,
+) -> PyResult<(
+    F32Array<'py>,
+    F32Array<'py>,
+    Bound<'py, PyArray1<i64>>,
+    F32Array<'py>,
+    F32Array<'py>,
+    Bound<'py, PyArray1<i64>>,
+)> {
+    let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
+    let m = q_r.shape()[0];
+    if q_c.shape()[0] != m {
+        return Err(to_py(
+            py,
+            Error::Length {
+                field: "q_c (rows, one per kappa)",
+                expected: m,
+                got: q_c.shape()[0],
+            },
+        ));
+    }
+    let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
+    let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
+    let o = slice(&offsets, "offsets")?;
+    let out = py
+        .detach(|| install(num_threads, || relabel::label_all(r, c, qr, qc, m, o, mode)))
+        .map_err(|e| to_py(py, e))?;
+    Ok((
+        out.rtg.into_pyarray(py),
+        out.ctg.into_pyarray(py),
+        out.kappa.into_pyarray(py),
+        out.relabeled.rtg.into_pyarray(py),
+        out.relabeled.ctg.into_pyarray(py),
+        out.relabeled.changed.into_pyarray(py),
+    ))
+}
+
 #[pyfunction]
 fn select_kappa<'py>(
     py: Python<'py>,
@@ -269,6 +319,18 @@ fn consistent_windows<'py>(
     ))
 }
 
+/// Flat index of the first NaN/inf (or None), parallel over chunks, GIL released.
+#[pyfunction]
+#[pyo3(signature = (values, num_threads=0))]
+fn find_non_finite<'py>(
+    py: Python<'py>,
+    values: PyReadonlyArray1<'py, f32>,
+    num_threads: usize,
+) -> PyResult<Option<usize>> {
+    let v = slice(&values, "values")?;
+    Ok(py.detach(|| install(num_threads, || crate::error::find_non_finite(v))))
+}
+
 #[pyfunction]
 fn build_cdf<'py>(
     py: Python<'py>,
@@ -405,11 +467,13 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(returns_to_go, m)?)?;
     m.add_function(wrap_pyfunction!(relabel_steps, m)?)?;
     m.add_function(wrap_pyfunction!(select_kappa, m)?)?;
+    m.add_function(wrap_pyfunction!(label_trajectories, m)?)?;
     m.add_function(wrap_pyfunction!(pareto_frontier, m)?)?;
     m.add_function(wrap_pyfunction!(augment_paper, m)?)?;
     m.add_function(wrap_pyfunction!(augment_osrl, m)?)?;
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
     m.add_function(wrap_pyfunction!(build_cdf, m)?)?;
+    m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
     m.add_function(wrap_pyfunction!(validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sample_windows, m)?)?;
     Ok(())

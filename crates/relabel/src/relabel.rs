@@ -46,44 +46,64 @@ pub fn relabel_trajectory(
     out_r: &mut [f32],
     out_c: &mut [f32],
 ) -> usize {
+    relabel_fused::<false>(r, c, qr, qc, mode, out_r, out_c, &mut [], &mut [])
+}
+
+/// [`relabel_trajectory`] that, with `ORIG`, also writes the plain suffix sums into
+/// `orig_r`/`orig_c` in the same pass: the four recurrences are independent, so the CPU
+/// overlaps them and the originals come almost for free.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn relabel_fused<const ORIG: bool>(
+    r: &[f32],
+    c: &[f32],
+    qr: &[f32],
+    qc: &[f32],
+    mode: Mode,
+    out_r: &mut [f32],
+    out_c: &mut [f32],
+    orig_r: &mut [f32],
+    orig_c: &mut [f32],
+) -> usize {
     let t_len = r.len();
+    if t_len == 0 {
+        return 0;
+    }
+    let (r, c, qr, qc) = (&r[..t_len], &c[..t_len], &qr[..t_len], &qc[..t_len]);
+    let (out_r, out_c) = (&mut out_r[..t_len], &mut out_c[..t_len]);
+    // t = T: no critic value after the last step.
+    let (mut next_r, mut next_c) = (r[t_len - 1], c[t_len - 1]);
+    out_r[t_len - 1] = next_r;
+    out_c[t_len - 1] = next_c;
+    let (mut plain_r_acc, mut plain_c_acc) = (next_r, next_c);
+    if ORIG {
+        orig_r[t_len - 1] = next_r;
+        orig_c[t_len - 1] = next_c;
+    }
     let mut changed = 0usize;
-    let (mut next_r, mut next_c) = (0.0f32, 0.0f32);
-    for t in (1..=t_len).rev() {
-        let mut new_r = r[t - 1] + next_r;
-        let mut new_c = c[t - 1] + next_c;
-        if t < t_len {
-            let (vr, vc) = (qr[t], qc[t]);
-            let better_r = vr >= next_r;
-            let better_c = vc <= next_c;
-            let strictly = vr > next_r || vc < next_c;
-            match mode {
-                Mode::Joint => {
-                    if better_r && better_c {
-                        new_r = r[t - 1] + vr;
-                        new_c = c[t - 1] + vc;
-                        changed += strictly as usize;
-                    }
-                }
-                Mode::Separate => {
-                    if better_r {
-                        new_r = r[t - 1] + vr;
-                    }
-                    if better_c {
-                        new_c = c[t - 1] + vc;
-                    }
-                    changed += ((better_r && vr > next_r) || (better_c && vc < next_c)) as usize;
-                }
-                Mode::RewardOnly => {
-                    if better_r {
-                        new_r = r[t - 1] + vr;
-                        changed += (vr > next_r) as usize;
-                    }
-                }
-            }
+    for i in (0..t_len - 1).rev() {
+        if ORIG {
+            plain_r_acc += r[i];
+            plain_c_acc += c[i];
+            orig_r[i] = plain_r_acc;
+            orig_c[i] = plain_c_acc;
         }
-        out_r[t - 1] = new_r;
-        out_c[t - 1] = new_c;
+        // i = t − 1; the critic values are those at s_t, t = i + 1.
+        let (vr, vc) = (qr[i + 1], qc[i + 1]);
+        let (plain_r, plain_c) = (r[i] + next_r, c[i] + next_c);
+        let (crit_r, crit_c) = (r[i] + vr, c[i] + vc);
+        let better_r = vr >= next_r;
+        let better_c = vc <= next_c;
+        let (use_r, use_c) = match mode {
+            Mode::Joint => (better_r & better_c, better_r & better_c),
+            Mode::Separate => (better_r, better_c),
+            Mode::RewardOnly => (better_r, false),
+        };
+        let new_r = if use_r { crit_r } else { plain_r };
+        let new_c = if use_c { crit_c } else { plain_c };
+        changed += ((use_r & (vr > next_r)) | (use_c & (vc < next_c))) as usize;
+        out_r[i] = new_r;
+        out_c[i] = new_c;
         next_r = new_r;
         next_c = new_c;
     }
@@ -114,6 +134,23 @@ pub fn relabel_all(
     kappa: &[i64],
     mode: Mode,
 ) -> Result<Relabeled> {
+    relabel_impl(rewards, costs, q_r, q_c, m, offsets, kappa, mode, None)
+}
+
+type Originals<'a> = Option<(&'a mut [f32], &'a mut [f32])>;
+
+#[allow(clippy::too_many_arguments)]
+fn relabel_impl(
+    rewards: &[f32],
+    costs: &[f32],
+    q_r: &[f32],
+    q_c: &[f32],
+    m: usize,
+    offsets: &[i64],
+    kappa: &[i64],
+    mode: Mode,
+    originals: Originals<'_>,
+) -> Result<Relabeled> {
     let n = rewards.len();
     check_len("costs", n, costs.len())?;
     validate_offsets(offsets, n)?;
@@ -139,25 +176,113 @@ pub fn relabel_all(
     check_finite("q_c", q_c)?;
     let mut rtg = vec![0.0f32; n];
     let mut ctg = vec![0.0f32; n];
-    let changed: Vec<i64> = split_mut(&mut rtg, offsets)
-        .into_par_iter()
-        .zip(split_mut(&mut ctg, offsets))
-        .enumerate()
-        .map(|(j, (o_r, o_c))| {
-            let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
-            let row = kappa[j] as usize * n;
-            relabel_trajectory(
-                &rewards[a..b],
-                &costs[a..b],
-                &q_r[row + a..row + b],
-                &q_c[row + a..row + b],
+    let run = |j: usize, o_r: &mut [f32], o_c: &mut [f32], p: Option<(&mut [f32], &mut [f32])>| {
+        let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
+        let row = kappa[j] as usize * n;
+        let args = (
+            &rewards[a..b],
+            &costs[a..b],
+            &q_r[row + a..row + b],
+            &q_c[row + a..row + b],
+        );
+        (match p {
+            Some((p_r, p_c)) => {
+                relabel_fused::<true>(args.0, args.1, args.2, args.3, mode, o_r, o_c, p_r, p_c)
+            }
+            None => relabel_fused::<false>(
+                args.0,
+                args.1,
+                args.2,
+                args.3,
                 mode,
                 o_r,
                 o_c,
-            ) as i64
+                &mut [],
+                &mut [],
+            ),
+        }) as i64
+    };
+    let outs = split_mut(&mut rtg, offsets)
+        .into_par_iter()
+        .zip(split_mut(&mut ctg, offsets))
+        .enumerate();
+    let changed: Vec<i64> = match originals {
+        Some((p_r, p_c)) => outs
+            .zip(
+                split_mut(p_r, offsets)
+                    .into_par_iter()
+                    .zip(split_mut(p_c, offsets)),
+            )
+            .map(|((j, (o_r, o_c)), (p_r, p_c))| run(j, o_r, o_c, Some((p_r, p_c))))
+            .collect(),
+        None => outs.map(|(j, (o_r, o_c))| run(j, o_r, o_c, None)).collect(),
+    };
+    Ok(Relabeled { rtg, ctg, changed })
+}
+
+/// Everything Algorithm 1 needs per step after the critics: original labels, the κ chosen
+/// per trajectory (line 8, from C_0 and Q_c[κ](s_0, a_0)), and the relabeled labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Labeled {
+    pub rtg: Vec<f32>,
+    pub ctg: Vec<f32>,
+    pub kappa: Vec<i64>,
+    pub relabeled: Relabeled,
+}
+
+/// κ selection + relabeling + original suffix sums in one parallel pass per trajectory.
+pub fn label_all(
+    rewards: &[f32],
+    costs: &[f32],
+    q_r: &[f32],
+    q_c: &[f32],
+    m: usize,
+    offsets: &[i64],
+    mode: Mode,
+) -> Result<Labeled> {
+    let n = rewards.len();
+    check_len("costs", n, costs.len())?;
+    validate_offsets(offsets, n)?;
+    check_finite("q_c", q_c)?;
+    check_len("q_c (m * N)", m * n, q_c.len())?;
+    let n_traj = offsets.len() - 1;
+    // C_0 of each trajectory (sum in the same back-to-front f32 order as the suffix sums).
+    let c0: Vec<f32> = offsets
+        .par_windows(2)
+        .map(|w| {
+            costs[w[0] as usize..w[1] as usize]
+                .iter()
+                .rev()
+                .fold(0.0f32, |a, &v| a + v)
         })
         .collect();
-    Ok(Relabeled { rtg, ctg, changed })
+    check_finite("costs", costs)?;
+    let mut first = vec![0.0f32; m * n_traj];
+    for k in 0..m {
+        for j in 0..n_traj {
+            first[k * n_traj + j] = q_c[k * n + offsets[j] as usize];
+        }
+    }
+    let kappa = select_kappa(&first, m, &c0)?;
+    let mut rtg = vec![0.0f32; n];
+    let mut ctg = vec![0.0f32; n];
+    let relabeled = relabel_impl(
+        rewards,
+        costs,
+        q_r,
+        q_c,
+        m,
+        offsets,
+        &kappa,
+        mode,
+        Some((&mut rtg, &mut ctg)),
+    )?;
+    Ok(Labeled {
+        rtg,
+        ctg,
+        kappa,
+        relabeled,
+    })
 }
 
 /// Algorithm 1 line 8: per trajectory j, the critic row k minimising

@@ -3,7 +3,7 @@
 
 use cqdt_relabel::episodes::returns_to_go;
 use cqdt_relabel::pool::install;
-use cqdt_relabel::relabel::{relabel_all, Mode};
+use cqdt_relabel::relabel::{label_all, relabel_all, select_kappa, Mode};
 use cqdt_relabel::sampler::{build_cdf, sample_batch, validate, Batch, Steps, Table, WindowMode};
 use cqdt_relabel::windows::consistent_windows;
 use proptest::prelude::*;
@@ -86,6 +86,31 @@ proptest! {
                 prop_assert_eq!((wr[b * k + i], m[b * k + i]), (0.0, 0.0));
             }
         }
+    }
+
+    #[test]
+    fn fused_labeling_equals_its_parts((off, r, c, qr, qc) in dataset(), shift in -3.0f32..3.0) {
+        let n = r.len();
+        // m = 2 critic rows: the second shifted, so κ selection has a real choice.
+        let q_r: Vec<f32> = qr.iter().chain(qr.iter()).copied().collect();
+        let q_c: Vec<f32> = qc.iter().copied().chain(qc.iter().map(|v| v + shift)).collect();
+        let fused = label_all(&r, &c, &q_r, &q_c, 2, &off, Mode::Joint).unwrap();
+        let rtg = returns_to_go(&r, &off).unwrap();
+        let ctg = returns_to_go(&c, &off).unwrap();
+        prop_assert_eq!(&fused.rtg, &rtg);
+        prop_assert_eq!(&fused.ctg, &ctg);
+        let n_traj = off.len() - 1;
+        let mut first = vec![0f32; 2 * n_traj];
+        for k in 0..2 {
+            for j in 0..n_traj {
+                first[k * n_traj + j] = q_c[k * n + off[j] as usize];
+            }
+        }
+        let c0: Vec<f32> = (0..n_traj).map(|j| ctg[off[j] as usize]).collect();
+        let kappa = select_kappa(&first, 2, &c0).unwrap();
+        prop_assert_eq!(&fused.kappa, &kappa);
+        let parts = relabel_all(&r, &c, &q_r, &q_c, 2, &off, &kappa, Mode::Joint).unwrap();
+        prop_assert_eq!(fused.relabeled, parts);
     }
 
     #[test]
