@@ -1,0 +1,130 @@
+"""`cqdt relabel`: run Algorithm 1's relabeling on a dataset and print its statistics.
+
+Critic values come from a CPQ run directory (evaluated with `CriticBank`) or an `.npz` file
+holding `q_r` and `q_c` [m, N]; without critics the data are only split and augmented
+(plain CDT). `--demo STEPS` uses a synthetic DSRL-shaped dataset with noisy oracle critics,
+so the command works on a fresh checkout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cqdt.errors import ConfigError
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--dataset", type=Path, help="DSRL-format HDF5 file")
+    src.add_argument("--demo", type=int, metavar="STEPS", help="synthetic dataset of STEPS steps")
+    parser.add_argument("--critics", type=Path, help="CPQ run directory or .npz with q_r, q_c")
+    parser.add_argument(
+        "--units",
+        choices=("horizon", "literal"),
+        default="horizon",
+        help="critic-to-RTG unit conversion when --critics is a run directory",
+    )
+    parser.add_argument(
+        "--mode",
+        choices=("joint", "separate", "reward_only", "none"),
+        default="joint",
+        help="joint = Algorithm 2, separate = Ablation 1, reward_only = QDT",
+    )
+    parser.add_argument(
+        "--pf",
+        choices=("paper", "osrl", "none"),
+        default="paper",
+        help="Pareto-frontier augmentation (none = Ablation 2)",
+    )
+    parser.add_argument("--pf-samples", type=int, default=None, help="Algorithm 4 draws")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--tail",
+        choices=("error", "drop"),
+        default="error",
+        help="steps after the last terminal/timeout flag",
+    )
+    parser.add_argument("--out", type=Path, help="write the trajectory table here (.npz)")
+
+
+def _demo(steps: int, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    import cqdt
+
+    rng = np.random.default_rng(seed)
+    length = 200
+    n = max(1, steps // length) * length
+    timeouts = np.zeros(n, bool)
+    timeouts[length - 1 :: length] = True
+    u = np.repeat(rng.random(n // length), length)
+    data = {
+        "observations": rng.standard_normal((n, 8), dtype=np.float32),
+        "actions": rng.uniform(-1, 1, (n, 2)).astype(np.float32),
+        "rewards": (np.sqrt(u) * 2.5).astype(np.float32),
+        "costs": (rng.random(n) < 0.3 * u).astype(np.float32),
+        "terminals": np.zeros(n, bool),
+        "timeouts": timeouts,
+    }
+    off = cqdt.episode_offsets(data["terminals"], data["timeouts"])
+    rtg, ctg = cqdt.returns_to_go(data["rewards"], off), cqdt.returns_to_go(data["costs"], off)
+    q_r = np.stack([rtg + rng.normal(k, 3, n) for k in range(3)]).astype(np.float32)
+    q_c = np.stack([ctg + rng.normal(-k, 3, n) for k in range(3)]).astype(np.float32)
+    return data, q_r, q_c
+
+
+def _critics(path: Path, data: dict[str, np.ndarray], units: str) -> tuple[Any, Any]:
+    if path.suffix == ".npz":
+        with np.load(path) as z:
+            if "q_r" not in z or "q_c" not in z:
+                raise ConfigError(f"{path}: expected arrays 'q_r' and 'q_c'")
+            return z["q_r"], z["q_c"]
+    from cqdt.critics import CriticBank
+
+    return CriticBank.load(path).evaluate(data, units=units)
+
+
+def main(args: argparse.Namespace) -> int:
+    import cqdt
+    from cqdt.io import atomic_path
+
+    q_r: Any = None
+    q_c: Any = None
+    if args.demo is not None:
+        data, q_r, q_c = _demo(args.demo, args.seed)
+    else:
+        from cqdt.data.dsrl import load_dsrl
+
+        data = load_dsrl(args.dataset)
+    if args.critics is not None:
+        q_r, q_c = _critics(args.critics, data, args.units)
+    mode = args.mode if q_r is not None else "none"
+    out = cqdt.relabel_dataset(
+        data,
+        q_r,
+        q_c,
+        mode=mode,
+        pf_method=args.pf,
+        pf_samples=args.pf_samples,
+        seed=args.seed,
+        tail=args.tail,
+    )
+    print(json.dumps(out.stats, indent=2))
+    if args.out is not None:
+        with atomic_path(args.out) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh,
+                offsets=out.offsets,
+                rtg_labels=out.rtg_labels,
+                ctg_labels=out.ctg_labels,
+                source=out.source,
+                label_start=out.label_start,
+                delta_rtg=out.delta_rtg,
+                delta_ctg=out.delta_ctg,
+                kind=out.kind,
+                kappa_index=out.kappa_index,
+            )
+    return 0

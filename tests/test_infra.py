@@ -1,0 +1,92 @@
+"""Shared infrastructure: atomic files, configs <-> CLI, metrics, the `cqdt` entry point."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cqdt import config, io, metrics
+from cqdt.cli import COMMANDS, main
+
+
+def test_atomic_write_leaves_old_file_on_failure(tmp_path):
+    target = tmp_path / "sub" / "out.txt"
+    io.atomic_write_text(target, "first")
+    with pytest.raises(RuntimeError), io.atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("interrupted")
+    assert target.read_text() == "first"
+    assert sorted(p.name for p in target.parent.iterdir()) == ["out.txt"]
+
+
+def test_atomic_write_into_unwritable_folder(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(OSError):
+        io.atomic_write_text(blocker / "out.txt", "data")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Cfg:
+    steps: int = config.field(10, "update steps")
+    lr: float = config.field(1e-3, "learning rate")
+    kappas: tuple[float, ...] = config.field((10.0, 20.0), "cost limits")
+    fast: bool = config.field(False, "take shortcuts")
+    name: str | None = config.field(None, "run name")
+
+
+def test_config_cli_round_trip(tmp_path):
+    parser = argparse.ArgumentParser()
+    config.add_dataclass_arguments(parser, _Cfg)
+    ns = parser.parse_args(["--steps", "5", "--kappas", "1", "2", "3", "--fast"])
+    cfg = config.from_namespace(_Cfg, ns)
+    assert cfg == _Cfg(steps=5, kappas=(1.0, 2.0, 3.0), fast=True)
+    assert "update steps" in parser.format_help()
+    config.save_config(cfg, tmp_path / "c.json")
+    assert config.load_config(_Cfg, tmp_path / "c.json") == cfg
+    (tmp_path / "bad.json").write_text(json.dumps({"steps": 1, "bogus": 2}))
+    with pytest.raises(config.ConfigError, match="bogus"):
+        config.load_config(_Cfg, tmp_path / "bad.json")
+
+
+def test_metrics_csv_appends_across_resume(tmp_path):
+    with metrics.MetricsLogger(tmp_path, tensorboard=False) as log:
+        log.log(1, {"loss": 2.0})
+    with metrics.MetricsLogger(tmp_path, tensorboard=False) as log:
+        log.log(2, {"loss": 1.0})
+    assert metrics.read_metrics(tmp_path / "metrics.csv")["loss"] == [(1, 2.0), (2, 1.0)]
+
+
+def test_cli_help_lists_every_command(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    for name in COMMANDS:
+        assert name in out
+
+
+def test_cli_relabel_demo_prints_stats(tmp_path, capsys):
+    out_file = tmp_path / "table.npz"
+    assert main(["relabel", "--demo", "20000", "--out", str(out_file)]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["trajectories_in"] == 100 and stats["relabeled_steps"] > 0
+    with np.load(out_file) as z:
+        assert z["source"].shape[0] == stats["trajectories_out"]
+
+
+def test_cli_reports_cqdt_errors_without_traceback(tmp_path):
+    bad = tmp_path / "q.npz"
+    np.savez(bad, nothing=np.zeros(3))
+    proc = subprocess.run(
+        [sys.executable, "-m", "cqdt.cli", "relabel", "--demo", "2000", "--critics", str(bad)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 2
+    assert "expected arrays 'q_r' and 'q_c'" in proc.stderr and "Traceback" not in proc.stderr
