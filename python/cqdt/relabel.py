@@ -10,7 +10,6 @@ RTG/CTG shift): observations and actions are never copied.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
@@ -18,11 +17,24 @@ import numpy as np
 from cqdt import _relabel
 from cqdt._arrays import check_finite, matrix, threads, vector
 from cqdt.errors import InvalidDatasetError
+from cqdt.relabeled import KIND_AUGMENTED, KIND_ORIGINAL, KIND_RELABELED, RelabeledDataset
+
+__all__ = [
+    "KIND_AUGMENTED",
+    "KIND_ORIGINAL",
+    "KIND_RELABELED",
+    "RelabeledDataset",
+    "consistent_windows",
+    "episode_offsets",
+    "joint_relabel",
+    "pareto_frontier",
+    "relabel_dataset",
+    "returns_to_go",
+    "select_kappa",
+]
 
 Mode = Literal["joint", "separate", "reward_only", "none"]
 PFMethod = Literal["paper", "osrl", "none"]
-
-KIND_ORIGINAL, KIND_RELABELED, KIND_AUGMENTED = 0, 1, 2
 
 #: OSRL's CDT augmentation defaults (osrl.md §1.8); per-task values live in TaskSpec.
 OSRL_PF_DEFAULTS: dict[str, float] = {
@@ -138,84 +150,6 @@ def consistent_windows(
     o = vector("offsets", offsets, np.int64)
     s = np.ascontiguousarray(np.atleast_1d(np.asarray(starts)).astype(np.int64).ravel())
     return _relabel.consistent_windows(r, c, rt, ct, o, s, int(K), threads(num_threads))
-
-
-@dataclass(frozen=True)
-class RelabeledDataset:
-    """The relabeled, augmented trajectory set T' of Algorithm 1, without copies.
-
-    Step arrays are the input's (cast once at most). `rtg_labels`/`ctg_labels` hold label
-    sets back to back (set 0: original suffix sums, set 1: relabeled). Output trajectory j
-    is raw trajectory `source[j]` with labels `*_labels[label_start[j] + t] + delta_*[j]`.
-    """
-
-    observations: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    costs: np.ndarray
-    offsets: np.ndarray
-    rtg_labels: np.ndarray
-    ctg_labels: np.ndarray
-    source: np.ndarray
-    label_start: np.ndarray
-    delta_rtg: np.ndarray
-    delta_ctg: np.ndarray
-    kind: np.ndarray
-    kappa_index: np.ndarray
-    stats: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def n_traj(self) -> int:
-        """Number of output trajectories (originals + relabeled + augmented)."""
-        return int(self.source.shape[0])
-
-    @property
-    def obs_dim(self) -> int:
-        return int(self.observations.shape[1])
-
-    @property
-    def act_dim(self) -> int:
-        return int(self.actions.shape[1])
-
-    def lengths(self) -> np.ndarray:
-        """Length of each output trajectory."""
-        raw: np.ndarray = np.diff(self.offsets)
-        return np.asarray(raw[self.source])
-
-    def initial_returns(self) -> np.ndarray:
-        """RTG at step 0 of each output trajectory (its return label R(τ))."""
-        return np.asarray(self.rtg_labels[self.label_start] + self.delta_rtg)
-
-    def initial_costs(self) -> np.ndarray:
-        """CTG at step 0 of each output trajectory (its cost label C(τ))."""
-        return np.asarray(self.ctg_labels[self.label_start] + self.delta_ctg)
-
-    def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
-        """The full (RTG, CTG) label sequences of output trajectory `j`."""
-        if not 0 <= j < self.n_traj:
-            raise IndexError(f"trajectory {j} outside 0..{self.n_traj}")
-        length = int(self.lengths()[j])
-        a = int(self.label_start[j])
-        return (
-            self.rtg_labels[a : a + length] + self.delta_rtg[j],
-            self.ctg_labels[a : a + length] + self.delta_ctg[j],
-        )
-
-    def sampler_arrays(self) -> dict[str, np.ndarray]:
-        """The arrays the Rust batch gather borrows."""
-        return {
-            "observations": self.observations,
-            "actions": self.actions,
-            "rewards": self.rewards,
-            "costs": self.costs,
-            "offsets": self.offsets,
-            "rtg_labels": self.rtg_labels,
-            "ctg_labels": self.ctg_labels,
-            "source": self.source,
-            "label_start": self.label_start,
-            "delta_rtg": self.delta_rtg,
-            "delta_ctg": self.delta_ctg,
-        }
 
 
 def _critic_matrix(name: str, q: Any, n_total: int, n_kept: int) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from cqdt import _relabel
 from cqdt._arrays import threads, vector
 from cqdt.errors import InvalidDatasetError
-from cqdt.relabel import RelabeledDataset
+from cqdt.relabeled import RelabeledDataset
 
 Weights = Literal["cost_linear", "cost_inverse"] | np.ndarray | None
 

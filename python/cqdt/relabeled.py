@@ -1,0 +1,88 @@
+"""The relabeled trajectory set T' of Algorithm 1 as a table over shared step arrays."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+KIND_ORIGINAL, KIND_RELABELED, KIND_AUGMENTED = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class RelabeledDataset:
+    """The relabeled, augmented trajectory set T' of Algorithm 1, without copies.
+
+    Step arrays are the input's (cast once at most). `rtg_labels`/`ctg_labels` hold label
+    sets back to back (set 0: original suffix sums, set 1: relabeled). Output trajectory j
+    is raw trajectory `source[j]` with labels `*_labels[label_start[j] + t] + delta_*[j]`.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    costs: np.ndarray
+    offsets: np.ndarray
+    rtg_labels: np.ndarray
+    ctg_labels: np.ndarray
+    source: np.ndarray
+    label_start: np.ndarray
+    delta_rtg: np.ndarray
+    delta_ctg: np.ndarray
+    kind: np.ndarray
+    kappa_index: np.ndarray
+    stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_traj(self) -> int:
+        """Number of output trajectories (originals + relabeled + augmented)."""
+        return int(self.source.shape[0])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def lengths(self) -> np.ndarray:
+        """Length of each output trajectory."""
+        raw: np.ndarray = np.diff(self.offsets)
+        return np.asarray(raw[self.source])
+
+    def initial_returns(self) -> np.ndarray:
+        """RTG at step 0 of each output trajectory (its return label R(τ))."""
+        return np.asarray(self.rtg_labels[self.label_start] + self.delta_rtg)
+
+    def initial_costs(self) -> np.ndarray:
+        """CTG at step 0 of each output trajectory (its cost label C(τ))."""
+        return np.asarray(self.ctg_labels[self.label_start] + self.delta_ctg)
+
+    def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """The full (RTG, CTG) label sequences of output trajectory `j`."""
+        if not 0 <= j < self.n_traj:
+            raise IndexError(f"trajectory {j} outside 0..{self.n_traj}")
+        length = int(self.lengths()[j])
+        a = int(self.label_start[j])
+        return (
+            self.rtg_labels[a : a + length] + self.delta_rtg[j],
+            self.ctg_labels[a : a + length] + self.delta_ctg[j],
+        )
+
+    def sampler_arrays(self) -> dict[str, np.ndarray]:
+        """The arrays the Rust batch gather borrows."""
+        return {
+            "observations": self.observations,
+            "actions": self.actions,
+            "rewards": self.rewards,
+            "costs": self.costs,
+            "offsets": self.offsets,
+            "rtg_labels": self.rtg_labels,
+            "ctg_labels": self.ctg_labels,
+            "source": self.source,
+            "label_start": self.label_start,
+            "delta_rtg": self.delta_rtg,
+            "delta_ctg": self.delta_ctg,
+        }
