@@ -8,6 +8,7 @@ import itertools
 import gymnasium
 import numpy as np
 import pytest
+
 from cqdt.data import toy
 from cqdt.errors import InvalidDatasetError
 
