@@ -151,6 +151,8 @@ def bench(n_steps: int, args: argparse.Namespace) -> dict[str, Any]:
     data = cqdt.relabel_dataset(d, mode="none", pf_method="none")
     sampler = cqdt.SequenceSampler(data, args.k, seed=0, weights="cost_linear", window="osrl")
     t_sample = best_time(lambda: sampler.sample(args.batch), args.repeat * 3)
+    buffers = sampler.buffers(args.batch)
+    t_sample_into = best_time(lambda: sampler.sample(args.batch, out=buffers), args.repeat * 3)
     # (d) NumPy gather of the same number of rows.
     idx = np.minimum(
         (rng.integers(0, len(off) - 1, args.batch) * 200)[:, None]
@@ -196,6 +198,8 @@ def bench(n_steps: int, args: argparse.Namespace) -> dict[str, Any]:
         "speedup_vs_osrl_batch": t_osrl / t_sample,
         "numpy_gather_s": t_numpy,
         "sample_vs_numpy_gather": t_sample / t_numpy,
+        "sample_into_buffers_s": t_sample_into,
+        "sample_into_vs_numpy_gather": t_sample_into / t_numpy,
     }
 
 

@@ -106,3 +106,22 @@ def test_sampler_bad_options():
         cqdt.SequenceSampler(data, 3, seed=0, weights="nope")  # type: ignore[arg-type]
     with pytest.raises(cqdt.InvalidDatasetError, match="batch_size"):
         cqdt.SequenceSampler(data, 3, seed=0).sample(0)
+
+
+def test_preallocated_buffers_give_the_same_batches():
+    _, data = _data(n_traj=40)
+    a = cqdt.SequenceSampler(data, 5, seed=11, window="osrl")
+    b = cqdt.SequenceSampler(data, 5, seed=11, window="osrl")
+    buf = b.buffers(64)
+    for _ in range(3):
+        want = a.sample(64)
+        got = b.sample(64, out=buf)
+        assert got is buf
+        for key in want:
+            np.testing.assert_array_equal(got[key], want[key])
+    with pytest.raises(cqdt.InvalidDatasetError, match="buffers hold"):
+        b.sample(32, out=buf)
+    bad = b.buffers(64)
+    bad["states"] = bad["states"][:, :, :2].copy()
+    with pytest.raises(ValueError, match="states"):
+        b.sample(64, out=bad)

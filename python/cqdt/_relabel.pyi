@@ -70,3 +70,13 @@ def sample_windows(
     batch_size: int,
     num_threads: int = 0,
 ) -> dict[str, Any]: ...
+def sample_windows_into(
+    arrays: dict[str, Any],
+    cdf: F64 | None,
+    k: int,
+    full_windows: bool,
+    seed: int,
+    batch_index: int,
+    out: dict[str, Any],
+    num_threads: int = 0,
+) -> None: ...

@@ -76,16 +76,54 @@ class SequenceSampler:
         self._cdf = None if w is None else _relabel.build_cdf(np.ascontiguousarray(w))
         self.batch_index = 0
 
-    def sample(self, batch_size: int) -> dict[str, np.ndarray]:
-        """The next batch of `batch_size` windows."""
-        out = self.sample_at(self.batch_index, batch_size)
-        self.batch_index += 1
-        return out
+    def buffers(self, batch_size: int) -> dict[str, np.ndarray]:
+        """Preallocated batch arrays for `sample(..., out=...)`: reusing them skips the
+        allocation (and page faults) of every batch. Only safe when the previous batch is
+        no longer in use (e.g. it was copied to the GPU or the update finished)."""
+        b, k = int(batch_size), self.context_len
+        f32 = np.float32
+        return {
+            "states": np.zeros((b, k, self.data.obs_dim), f32),
+            "actions": np.zeros((b, k, self.data.act_dim), f32),
+            "returns_to_go": np.zeros((b, k), f32),
+            "costs_to_go": np.zeros((b, k), f32),
+            "rewards": np.zeros((b, k), f32),
+            "costs": np.zeros((b, k), f32),
+            "timesteps": np.zeros((b, k), np.int64),
+            "mask": np.zeros((b, k), f32),
+            "episode_cost": np.zeros(b, f32),
+        }
 
-    def sample_at(self, batch_index: int, batch_size: int) -> dict[str, np.ndarray]:
+    def sample(
+        self, batch_size: int, out: dict[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
+        """The next batch of `batch_size` windows (written into `out` when given)."""
+        result = self.sample_at(self.batch_index, batch_size, out=out)
+        self.batch_index += 1
+        return result
+
+    def sample_at(
+        self, batch_index: int, batch_size: int, out: dict[str, np.ndarray] | None = None
+    ) -> dict[str, np.ndarray]:
         """Batch number `batch_index` (random access; does not move the position)."""
         if int(batch_size) < 1:
             raise InvalidDatasetError(f"batch_size: must be >= 1, got {batch_size}")
+        if out is not None:
+            if out["mask"].shape[0] != int(batch_size):
+                raise InvalidDatasetError(
+                    f"out: buffers hold {out['mask'].shape[0]} windows, asked for {batch_size}"
+                )
+            _relabel.sample_windows_into(
+                self._arrays,
+                self._cdf,
+                self.context_len,
+                self.window == "full",
+                self.seed,
+                int(batch_index),
+                out,
+                self.num_threads,
+            )
+            return out
         result: dict[str, np.ndarray] = _relabel.sample_windows(
             self._arrays,
             self._cdf,

@@ -3,7 +3,7 @@
 //! Core errors become `cqdt.errors.InvalidDatasetError`.
 
 use numpy::{
-    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadwriteArrayDyn,
     PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
@@ -461,6 +461,87 @@ fn sample_windows<'py>(
     Ok(out)
 }
 
+/// Borrow `out[key]` writable and check its shape.
+fn out_array<'py, T: numpy::Element>(
+    out: &Bound<'py, PyDict>,
+    key: &str,
+    shape: &[usize],
+) -> PyResult<PyReadwriteArrayDyn<'py, T>> {
+    let item = out
+        .get_item(key)?
+        .ok_or_else(|| PyValueError::new_err(format!("out: missing buffer {key:?}")))?;
+    let arr: PyReadwriteArrayDyn<'py, T> = item
+        .extract()
+        .map_err(|_| PyValueError::new_err(format!("out[{key:?}]: wrong dtype or not writable")))?;
+    if arr.shape() != shape || !arr.is_c_contiguous() {
+        return Err(PyValueError::new_err(format!(
+            "out[{key:?}]: expected a C-contiguous array of shape {shape:?}, got {:?}",
+            arr.shape()
+        )));
+    }
+    Ok(arr)
+}
+
+/// Like `sample_windows`, but fills the caller's preallocated buffers in place (no
+/// allocation or page faults per batch).
+#[pyfunction]
+#[pyo3(signature = (arrays, cdf, k, full_windows, seed, batch_index, out, num_threads=0))]
+#[allow(clippy::too_many_arguments)]
+fn sample_windows_into<'py>(
+    py: Python<'py>,
+    arrays: SamplerArrays<'py>,
+    cdf: Option<PyReadonlyArray1<'py, f64>>,
+    k: usize,
+    full_windows: bool,
+    seed: u64,
+    batch_index: u64,
+    out: Bound<'py, PyDict>,
+    num_threads: usize,
+) -> PyResult<()> {
+    let (steps, table) = arrays.views()?;
+    let cdf_slice = match &cdf {
+        Some(c) => Some(slice(c, "cdf")?),
+        None => None,
+    };
+    windows::check_k(k).map_err(|e| to_py(py, e))?;
+    let mask_any = out
+        .get_item("mask")?
+        .ok_or_else(|| PyValueError::new_err("out: missing buffer \"mask\""))?;
+    let b = mask_any.getattr("shape")?.get_item(0)?.extract::<usize>()?;
+    let (s, a) = (steps.obs_dim, steps.act_dim);
+    let mut states = out_array::<f32>(&out, "states", &[b, k, s])?;
+    let mut actions = out_array::<f32>(&out, "actions", &[b, k, a])?;
+    let mut rtg = out_array::<f32>(&out, "returns_to_go", &[b, k])?;
+    let mut ctg = out_array::<f32>(&out, "costs_to_go", &[b, k])?;
+    let mut rewards = out_array::<f32>(&out, "rewards", &[b, k])?;
+    let mut costs = out_array::<f32>(&out, "costs", &[b, k])?;
+    let mut timesteps = out_array::<i64>(&out, "timesteps", &[b, k])?;
+    let mut mask = out_array::<f32>(&out, "mask", &[b, k])?;
+    let mut episode_cost = out_array::<f32>(&out, "episode_cost", &[b])?;
+    let batch = Batch {
+        states: states.as_slice_mut()?,
+        actions: actions.as_slice_mut()?,
+        rtg: rtg.as_slice_mut()?,
+        ctg: ctg.as_slice_mut()?,
+        rewards: rewards.as_slice_mut()?,
+        costs: costs.as_slice_mut()?,
+        timesteps: timesteps.as_slice_mut()?,
+        mask: mask.as_slice_mut()?,
+        episode_cost: episode_cost.as_slice_mut()?,
+    };
+    let mode = if full_windows {
+        WindowMode::Full
+    } else {
+        WindowMode::Osrl
+    };
+    py.detach(|| {
+        install(num_threads, || {
+            sampler::sample_batch(&steps, &table, cdf_slice, k, mode, seed, batch_index, batch)
+        })
+    })
+    .map_err(|e| to_py(py, e))
+}
+
 #[pymodule]
 fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
@@ -476,5 +557,6 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
     m.add_function(wrap_pyfunction!(validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sample_windows, m)?)?;
+    m.add_function(wrap_pyfunction!(sample_windows_into, m)?)?;
     Ok(())
 }
