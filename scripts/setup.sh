@@ -15,4 +15,8 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 "$VENV/bin/python" -m pip install --quiet --upgrade pip
 "$VENV/bin/python" -m pip install --quiet -e ".[dev]"
+# DSRL's own reader, only to check in the tests that our files load in it. Its declared
+# dependencies (safety-gymnasium, pygame 2.1) do not install on Python 3.11, and it needs
+# none of them for bullet tasks, so it goes in without them.
+"$VENV/bin/python" -m pip install --quiet --no-deps "dsrl==0.1.0"
 "$VENV/bin/python" -c "import cqdt, cqdt._relabel; print('setup: cqdt', cqdt.__version__, 'ready in', '$VENV')"

@@ -249,7 +249,7 @@ def make_env(task: str | TaskSpec, seed: int = 0) -> Any:
         return spec.make(seed=int(seed))
     from cqdt.data.envs import FloatCost, SeededReset, make_bullet_env
 
-    env = make_bullet_env(spec.env_id, spec.episode_len)
+    env = make_bullet_env(spec.env_id, spec.episode_len, int(seed))
     return SeededReset(FloatCost(env), int(seed))
 
 

@@ -1,0 +1,121 @@
+"""The paper's dataset variants: reward- and cost-stitching sub-optimal data (§5.3, C.3) and
+the sparse-reward transform (§5.4).
+
+The `*_indices` functions work on per-trajectory returns and say which trajectories go, so
+they can be tested and plotted on their own; the dataset functions apply them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from cqdt.data.trajectories import (
+    Dataset,
+    drop_trajectories,
+    offsets_of,
+    step_trajectory_ids,
+    trajectory_returns,
+)
+from cqdt.errors import ConfigError
+
+
+def _check_fraction(fraction: float) -> float:
+    if not 0.0 <= fraction < 1.0:
+        raise ConfigError(f"fraction to remove must be in [0, 1), got {fraction}")
+    return float(fraction)
+
+
+def reward_stitch_indices(
+    returns: np.ndarray, costs: np.ndarray, fraction: float, *, kappa: float | None = None
+) -> np.ndarray:
+    """Trajectories to drop: the top floor(fraction·n) by return (§5.3).
+
+    With `kappa`, only trajectories with cost <= κ are candidates and n counts those (the
+    Figure 5 caption's "safe trajectories"); unsafe ones are always kept. Ties at the cut
+    go to the earlier trajectory. Returns sorted indices.
+    """
+    fraction = _check_fraction(fraction)
+    r = np.asarray(returns, dtype=np.float64)
+    pool = np.arange(r.size) if kappa is None else np.flatnonzero(np.asarray(costs) <= kappa)
+    k = math.floor(fraction * pool.size + 1e-9)
+    if k == 0:
+        return np.zeros(0, dtype=np.int64)
+    # stable sort of -return: highest first, earlier index first among equal returns
+    ranked = pool[np.argsort(-r[pool], kind="stable")]
+    return np.sort(ranked[:k]).astype(np.int64)
+
+
+def cost_stitch_groups(returns: np.ndarray) -> np.ndarray:
+    """Group id of each trajectory: max(1, floor(max_return / 10)) equal-width return bins
+    over [min_return, max_return] (§5.3: "Max Return / 10 groups")."""
+    r = np.asarray(returns, dtype=np.float64)
+    if r.size == 0 or float(r.max()) <= float(r.min()):
+        return np.zeros(r.size, dtype=np.int64)
+    lo, hi = float(r.min()), float(r.max())
+    n_groups = max(1, math.floor(hi / 10.0))
+    return np.minimum(((r - lo) / (hi - lo) * n_groups).astype(np.int64), n_groups - 1)
+
+
+def cost_stitch_indices(returns: np.ndarray, costs: np.ndarray, fraction: float) -> np.ndarray:
+    """Trajectories to drop: in every return group, the floor(fraction·size) lowest-cost ones
+    (§5.3, C.3). Ties go to the earlier trajectory. Returns sorted indices."""
+    fraction = _check_fraction(fraction)
+    c = np.asarray(costs, dtype=np.float64)
+    groups = cost_stitch_groups(returns)
+    if groups.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.lexsort((np.arange(c.size), c, groups))  # by group, then cost, then index
+    g_sorted = groups[order]
+    starts = np.flatnonzero(np.r_[True, g_sorted[1:] != g_sorted[:-1]])
+    sizes = np.diff(np.r_[starts, c.size])
+    rank = np.arange(c.size) - np.repeat(starts, sizes)
+    quota = np.floor(fraction * sizes + 1e-9).astype(np.int64)
+    drop = order[rank < np.repeat(quota, sizes)]
+    return np.sort(drop).astype(np.int64)
+
+
+def reward_stitch(
+    data: Mapping[str, np.ndarray], fraction: float, *, kappa: float | None = None
+) -> Dataset:
+    """Reward-stitching sub-optimal data: drop the top `fraction` of trajectories by return."""
+    returns, costs = trajectory_returns(data)
+    return drop_trajectories(data, reward_stitch_indices(returns, costs, fraction, kappa=kappa))
+
+
+def cost_stitch(data: Mapping[str, np.ndarray], fraction: float) -> Dataset:
+    """Cost-stitching sub-optimal data: drop the lowest-cost `fraction` of each return group."""
+    returns, costs = trajectory_returns(data)
+    return drop_trajectories(data, cost_stitch_indices(returns, costs, fraction))
+
+
+def sparse_rewards(rewards: np.ndarray, offsets: np.ndarray, block: int = 10) -> np.ndarray:
+    """§5.4: inside each trajectory, every `block`-step block's reward summed onto its last step
+    (a block cut short by the trajectory's end pays out at that end), zeros elsewhere.
+
+    Sums are accumulated in float64 and stored as float32.
+    """
+    if block < 1:
+        raise ConfigError(f"sparse-reward block must be >= 1, got {block}")
+    rewards = np.asarray(rewards)
+    n = rewards.shape[0]
+    if n == 0:
+        return rewards.astype(np.float32)
+    traj = step_trajectory_ids(offsets)
+    local = np.arange(n, dtype=np.int64) - offsets[:-1][traj]
+    key = traj * (n // block + 2) + local // block
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    ends = np.r_[starts[1:], n] - 1
+    sums = np.add.reduceat(rewards.astype(np.float64), starts)
+    out = np.zeros(n, dtype=np.float32)
+    out[ends] = sums.astype(np.float32)
+    return out
+
+
+def sparse_reward(data: Mapping[str, np.ndarray], block: int = 10) -> Dataset:
+    """A copy of the dataset with sparse rewards (see `sparse_rewards`); costs unchanged."""
+    out: Dataset = {k: np.asarray(v).copy() for k, v in data.items()}
+    out["rewards"] = sparse_rewards(out["rewards"], offsets_of(data), block)
+    return out
