@@ -1,0 +1,96 @@
+"""`cqdt critics`: train CPQ critics for a list of cost limits in one vectorised run.
+
+    cqdt critics --dataset data.hdf5 --kappas 10 20 40 --out runs/cpq --preset cpu-small
+
+Rerunning the same command on the same --out resumes an interrupted run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+
+import numpy as np
+
+from cqdt.config import add_dataclass_arguments, from_namespace
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from cqdt.critics.config import CPQConfig
+
+    parser.add_argument("--dataset", required=True, help="DSRL-format HDF5 file")
+    parser.add_argument("--out", required=True, help="run directory (resumed if it exists)")
+    parser.add_argument(
+        "--kappas",
+        type=float,
+        nargs="+",
+        default=None,
+        help="cost limits; default: the task's Table 4 list (needs --task)",
+    )
+    parser.add_argument(
+        "--task", default=None, help="task name (e.g. CarCircle): default kappas and episode length"
+    )
+    parser.add_argument(
+        "--episode-len",
+        type=int,
+        default=None,
+        help="horizon T of the discounted threshold; default: the task's, "
+        "else the longest trajectory in the data",
+    )
+    parser.add_argument(
+        "--preset",
+        choices=("paper", "cpu-small"),
+        default="paper",
+        help="base config; single options below override it",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of init, batches and noise")
+    parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    group = parser.add_argument_group("CPQ options (override the preset)")
+    add_dataclass_arguments(group, CPQConfig)  # type: ignore[arg-type]
+
+
+def _longest_trajectory(dataset: dict[str, np.ndarray]) -> int:
+    ends = np.flatnonzero(np.asarray(dataset["terminals"]) | np.asarray(dataset["timeouts"]))
+    starts = np.concatenate([[-1], ends[:-1]])
+    return int((ends - starts).max()) if ends.size else len(dataset["terminals"])
+
+
+def main(args: argparse.Namespace) -> int:
+    import torch
+
+    from cqdt.critics import CPQConfig, train_cpq
+    from cqdt.data.dsrl import load_dsrl
+    from cqdt.errors import ConfigError
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = from_namespace(CPQConfig, args, base=CPQConfig.preset(args.preset))
+    task = None
+    if args.task:
+        from cqdt.data.tasks import get_task
+
+        task = get_task(args.task)
+    kappas = args.kappas if args.kappas is not None else (task.cpq_kappas if task else None)
+    if kappas is None:
+        raise ConfigError("give --kappas, or --task to use its Table 4 cost-limit list")
+    dataset = load_dsrl(args.dataset)
+    episode_len = args.episode_len or (task.episode_len if task else _longest_trajectory(dataset))
+    log.info(
+        "CPQ for kappas %s, T = %d, config %s", list(kappas), episode_len, dataclasses.asdict(cfg)
+    )
+    run_dir = train_cpq(
+        dataset,
+        kappas,
+        cfg,
+        args.out,
+        episode_len=episode_len,
+        seed=args.seed,
+        device=args.device,
+        quiet=args.quiet,
+    )
+    print(run_dir)
+    return 0

@@ -1,0 +1,76 @@
+"""Run directory layout of a CPQ run and its (atomic, weights-only) checkpoint files.
+
+run_dir/run.json        format version, κ list, dims, seed, dataset checksum, config
+run_dir/checkpoint.pt   model + optimizers + RNG + step (rewritten atomically)
+run_dir/metrics.csv     MetricsLogger rows (and tb/ for TensorBoard)
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from cqdt.errors import CheckpointError
+from cqdt.io import atomic_path, atomic_write_text
+
+FORMAT_VERSION = 1
+RUN_META = "run.json"
+CHECKPOINT = "checkpoint.pt"
+
+
+def write_run_meta(run_dir: Path, meta: dict[str, Any]) -> None:
+    atomic_write_text(run_dir / RUN_META, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+
+
+def read_run_meta(run_dir: str | Path) -> dict[str, Any]:
+    """Read run.json; a missing file, bad JSON or another format version is a CheckpointError."""
+    path = Path(run_dir) / RUN_META
+    if not path.is_file():
+        raise CheckpointError(f"{path} not found: {run_dir} is not a CPQ run directory")
+    try:
+        meta: dict[str, Any] = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CheckpointError(f"{path} is not valid JSON: {err}") from err
+    version = meta.get("format_version")
+    if version != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} has format version {version!r}; this cqdt reads version {FORMAT_VERSION}"
+        )
+    return meta
+
+
+def meta_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Top-level (and config) keys whose values differ, for resume refusal messages."""
+    diffs = []
+    for key in sorted(set(old) | set(new)):
+        if key == "config":
+            a, b = old.get(key, {}), new.get(key, {})
+            diffs += [f"config.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+        elif old.get(key) != new.get(key):
+            diffs.append(key)
+    return diffs
+
+
+def save_checkpoint(run_dir: Path, state: dict[str, Any]) -> None:
+    with atomic_path(run_dir / CHECKPOINT) as tmp:
+        torch.save({"format_version": FORMAT_VERSION, **state}, tmp)
+
+
+def load_checkpoint(run_dir: str | Path) -> dict[str, Any]:
+    """Load checkpoint.pt on the CPU with weights_only=True; errors name the file."""
+    path = Path(run_dir) / CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"{path} not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # corrupt or foreign pickle: say which file
+        raise CheckpointError(f"cannot read {path}: {err}") from err
+    if not isinstance(state, dict) or state.get("format_version") != FORMAT_VERSION:
+        got = state.get("format_version") if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(
+            f"{path} has format version {got!r}; this cqdt reads version {FORMAT_VERSION}"
+        )
+    return state

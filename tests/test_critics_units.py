@@ -1,0 +1,87 @@
+"""Unit conversions of critic values to RTG/CTG units: known answers and slow references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_critics_cmdp import single_thread  # noqa: F401
+
+from cqdt.critics.config import discounted_threshold
+from cqdt.critics.units import (
+    discounted_weight,
+    horizon_factor,
+    to_rtg_units,
+    trajectory_positions,
+)
+from cqdt.errors import ConfigError, InvalidDatasetError
+
+
+def _slow_positions(terminals, timeouts):
+    t, rem, term = [], [], []
+    start = 0
+    for i in range(len(terminals)):
+        if terminals[i] or timeouts[i]:
+            length = i - start + 1
+            for j in range(length):
+                t.append(j)
+                rem.append(length - j)
+                term.append(bool(terminals[i]))
+            start = i + 1
+    return np.array(t), np.array(rem), np.array(term)
+
+
+def test_trajectory_positions_match_slow_reference() -> None:
+    rng = np.random.default_rng(3)
+    done = rng.random(200) < 0.1
+    done[-1] = True
+    terminals = done & (rng.random(200) < 0.5)
+    timeouts = done & ~terminals
+    got = trajectory_positions(terminals, timeouts)
+    want = _slow_positions(terminals, timeouts)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)
+
+
+def test_tail_without_flag_is_an_error_or_open() -> None:
+    terminals = np.array([0, 0, 1, 0, 0], bool)
+    timeouts = np.zeros(5, bool)
+    with pytest.raises(InvalidDatasetError, match="steps 3..4"):
+        trajectory_positions(terminals, timeouts)
+    t, rem, term = trajectory_positions(terminals, timeouts, tail="open")
+    np.testing.assert_array_equal(t, [0, 1, 2, 0, 1])
+    np.testing.assert_array_equal(rem, [3, 2, 1, 2, 1])
+    np.testing.assert_array_equal(term, [True, True, True, False, False])
+
+
+def test_discounted_weight_and_threshold_known_values() -> None:
+    np.testing.assert_allclose(discounted_weight(np.array([1, 2, 3]), 0.5), [1.0, 1.5, 1.75])
+    # osrl.md §3: T = 300 gives 0.3170 κ, T = 200 gives 0.4330 κ at γ = 0.99.
+    assert discounted_threshold(10.0, 0.99, 300) == pytest.approx(3.170, abs=5e-4)
+    assert discounted_threshold(10.0, 0.99, 200) == pytest.approx(4.330, abs=5e-4)
+
+
+def test_horizon_units_recover_rtg_of_a_constant_reward() -> None:
+    gamma, scale, r, length = 0.9, 0.1, 2.0, 7
+    rem = np.arange(length, 0, -1)
+    true_rtg = r * rem
+    # Terminal-ended trajectory: the critic's exact value is a finite discounted sum.
+    q_term = scale * r * discounted_weight(rem, gamma)
+    f = horizon_factor(rem, np.ones(length, bool), gamma, bootstrap_timeouts=True)
+    np.testing.assert_allclose(
+        to_rtg_units(q_term[None], scale=scale, units="horizon", factor=f)[0], true_rtg, rtol=1e-5
+    )
+    # Timeout-ended, bootstrapped through: the value is the infinite discounted sum.
+    q_boot = np.full(length, scale * r / (1 - gamma))
+    f = horizon_factor(rem, np.zeros(length, bool), gamma, bootstrap_timeouts=True)
+    np.testing.assert_allclose(
+        to_rtg_units(q_boot[None], scale=scale, units="horizon", factor=f)[0], true_rtg, rtol=1e-5
+    )
+    # Literal: rescale only, so it keeps the discount (under-estimates long horizons).
+    lit = to_rtg_units(q_term[None], scale=scale, units="literal")[0]
+    np.testing.assert_allclose(lit, r * discounted_weight(rem, gamma), rtol=1e-5)
+    assert lit.dtype == np.float32 and (lit[:-1] < true_rtg[:-1]).all()
+
+
+def test_unknown_units_are_rejected() -> None:
+    with pytest.raises(ConfigError, match="units"):
+        to_rtg_units(np.zeros((1, 2)), scale=1.0, units="discounted")  # type: ignore[arg-type]
