@@ -154,3 +154,16 @@ def test_bf16_training_tracks_fp32(tmp_path) -> None:  # type: ignore[no-untyped
     for q32, q16 in zip(runs["off"], runs["bf16"], strict=True):
         rel = float(abs(q16 - q32).mean() / abs(q32).mean())
         assert rel < 0.1, rel
+
+
+def test_resume_accepts_tuple_config_fields(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # Regression: tuples in memory were compared with their JSON lists on disk and refused.
+    data = lane_cmdp(8, 6)
+    cfg = tiny_config(vae_steps=2, update_steps=4, checkpoint_every=2)
+    cfg = dataclasses.replace(cfg, actor_hidden=(16, 16), critic_hidden=(16, 16))
+    part = tmp_path / "run"
+    _train(data, [2.0], cfg, part, episode_len=6, device="cpu", quiet=True, stop_at=2)
+    before = load_checkpoint(part)["step"]
+    _train(data, [2.0], cfg, part, episode_len=6, device="cpu", quiet=True)
+    assert load_checkpoint(part)["step"] > before
+    CriticBank.load(part)  # finished, not "unfinished"

@@ -43,7 +43,9 @@ def read_run_meta(run_dir: str | Path) -> dict[str, Any]:
 
 
 def meta_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
-    """Top-level (and config) keys whose values differ, for resume refusal messages."""
+    """Top-level (and config) keys whose values differ, for resume refusal messages.
+    Both sides go through JSON first, so a tuple in memory equals its list on disk."""
+    old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))
     diffs = []
     for key in sorted(set(old) | set(new)):
         if key == "config":

@@ -1,0 +1,107 @@
+"""`cqdt evaluate`: the paper's protocol on trained runs (κ list × episodes × seeds).
+
+Each RUN folder counts as one seed (train with --seed 0/1/2); `--seeds N` also repeats the
+evaluation with N environment seeds per run. Results are mean ± std over all of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from cqdt.io import atomic_write_text
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `cqdt evaluate`."""
+    parser.add_argument("runs", nargs="+", help="run folders written by `cqdt train`")
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per target and seed")
+    parser.add_argument("--seeds", type=int, default=1, help="evaluation seeds per run")
+    parser.add_argument(
+        "--kappas",
+        type=float,
+        nargs="+",
+        default=None,
+        help="cost limits (default: the task's, e.g. 10 20 40)",
+    )
+    parser.add_argument(
+        "--target-return",
+        type=float,
+        default=None,
+        help="target return (default: the task's Table 5 value)",
+    )
+    parser.add_argument(
+        "--sweep",
+        action="store_true",
+        help="zero-shot sweep: every target cost of the task's Table 5 list",
+    )
+    parser.add_argument(
+        "--env",
+        default=None,
+        help="override the env: a task name or module:EnvId for gymnasium.make",
+    )
+    parser.add_argument("--num-envs", type=int, default=10, help="envs stepped together")
+    parser.add_argument("--device", default="cpu", help="torch device for the policy")
+    parser.add_argument("--out", default=None, help="write results JSON (and a PNG) here")
+
+
+def main(args: argparse.Namespace) -> int:
+    """Evaluate, print a table, optionally write JSON and a reward/cost-vs-target plot."""
+    from cqdt.data.tasks import get_task
+    from cqdt.evaluate import aggregate, default_target_return, evaluate_targets
+    from cqdt.train import load_policy
+
+    per_seed = []
+    task = None
+    for run in args.runs:
+        model, cfg = load_policy(run, args.device)
+        task = get_task(cfg.task)
+        r_star = args.target_return
+        if r_star is None:
+            r_star = (
+                cfg.target_return
+                if cfg.target_return is not None
+                else (default_target_return(task))
+            )
+        costs = list(task.cost_sweep[1]) if args.sweep else list(args.kappas or task.eval_kappas)
+        targets = [(float(r_star), float(c)) for c in costs]
+        for s in range(args.seeds):
+            per_seed.append(
+                evaluate_targets(
+                    model,
+                    task,
+                    targets,
+                    episodes=args.episodes,
+                    seed=cfg.seed * 1000 + s,
+                    num_envs=args.num_envs,
+                    device=args.device,
+                    env=args.env,
+                )
+            )
+    rows = aggregate(per_seed)
+    print(f"{'R*':>7} {'C*':>6} {'reward':>16} {'norm reward':>16} {'cost':>14} {'norm cost':>14}")
+    for r in rows:
+        print(
+            f"{r['target_return']:7g} {r['target_cost']:6g} "
+            f"{r['reward']:8.1f} ± {r['reward_std']:5.1f} "
+            f"{r['norm_reward']:8.3f} ± {r['norm_reward_std']:5.3f} "
+            f"{r['cost']:6.1f} ± {r['cost_std']:5.1f} "
+            f"{r['norm_cost']:6.3f} ± {r['norm_cost_std']:5.3f}"
+        )
+    if args.out:
+        out = Path(args.out)
+        payload = {
+            "runs": [str(r) for r in args.runs],
+            "episodes": args.episodes,
+            "seeds_per_run": args.seeds,
+            "results": rows,
+        }
+        atomic_write_text(out.with_suffix(".json"), json.dumps(payload, indent=2))
+        from cqdt.plots import plot_target_sweep
+
+        kappa = None if args.sweep or len(rows) != 1 else rows[0]["kappa"]
+        plot_target_sweep(
+            {"policy": rows}, out.with_suffix(".png"), kappa=kappa, title=task.name if task else ""
+        )
+    return 0

@@ -1,0 +1,200 @@
+"""The Constrained Decision Transformer network (Liu et al. 2023) as OSRL implements it.
+
+Per step the model reads four tokens (R_t, C_t, s_t, a_t), each a linear embedding plus a
+learned timestep embedding; a pre-LN causal GPT encodes the interleaved sequence. The action
+is read at the state token (it has seen R_t, C_t, s_t and the past), the per-step cost class
+at the action token. The action head is a diagonal Gaussian without tanh or log-std clamp,
+like OSRL's `DiagGaussianActor`; at evaluation the mean is used.
+
+Input transforms live here, not in the data path, so training and rollouts cannot disagree:
+RTG is fed as `R * reward_scale`; CTG as `cost_offset - C * cost_scale` when
+`cost_transform` is on (OSRL's `50 - x`), else `C * cost_scale`.
+
+Deviations from OSRL, all deliberate: attention is `scaled_dot_product_attention` with
+`is_causal=True` and no key-padding mask (pads are on the right, so no valid query can see
+one: valid outputs are identical); the state-prediction head (weight 0 in OSRL's loss) and
+the unused `cost_prefix` / `*_cost_feat` options are left out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+class CausalSelfAttention(nn.Module):
+    """Multi-head causal self-attention on a fused QKV projection."""
+
+    def __init__(self, dim: int, num_heads: int, dropout: float) -> None:
+        super().__init__()
+        if dim % num_heads:
+            raise ValueError(f"embedding_dim {dim} is not divisible by num_heads {num_heads}")
+        self.num_heads = num_heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.out = nn.Linear(dim, dim)
+        self.dropout = dropout
+
+    def forward(self, x: Tensor) -> Tensor:
+        b, n, d = x.shape
+        q, k, v = self.qkv(x).view(b, n, 3, self.num_heads, d // self.num_heads).unbind(2)
+        y = F.scaled_dot_product_attention(
+            q.transpose(1, 2),
+            k.transpose(1, 2),
+            v.transpose(1, 2),
+            dropout_p=self.dropout if self.training else 0.0,
+            is_causal=True,
+        )
+        out: Tensor = self.out(y.transpose(1, 2).reshape(b, n, d))
+        return out
+
+
+class Block(nn.Module):
+    """Pre-LN transformer block: x + Drop(Attn(LN x)); x + Drop(MLP(LN x))."""
+
+    def __init__(self, dim: int, num_heads: int, attn_dropout: float, resid_dropout: float):
+        super().__init__()
+        self.ln1 = nn.LayerNorm(dim)
+        self.attn = CausalSelfAttention(dim, num_heads, attn_dropout)
+        self.drop = nn.Dropout(resid_dropout)
+        self.ln2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(
+            nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim), nn.Dropout(resid_dropout)
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x + self.drop(self.attn(self.ln1(x)))
+        out: Tensor = x + self.mlp(self.ln2(x))
+        return out
+
+
+class CDT(nn.Module):
+    """CDT policy network; `forward` returns (action mean, action log-std, cost logits).
+
+    Shapes: states [B,K,S], actions [B,K,A], returns_to_go / costs_to_go [B,K] in raw
+    (unscaled) units, timesteps [B,K] int64 absolute step indices. Outputs are [B,K,A],
+    [B,K,A] and [B,K,2]. Inference may pass any K' <= seq_len.
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        *,
+        seq_len: int = 10,
+        episode_len: int = 300,
+        embedding_dim: int = 128,
+        num_layers: int = 3,
+        num_heads: int = 8,
+        attention_dropout: float = 0.1,
+        residual_dropout: float = 0.1,
+        embedding_dropout: float = 0.1,
+        action_head_layers: int = 1,
+        max_action: float = 1.0,
+        reward_scale: float = 0.1,
+        cost_scale: float = 1.0,
+        cost_transform: bool = True,
+        cost_offset: float = 50.0,
+    ) -> None:
+        super().__init__()
+        self.state_dim, self.action_dim = state_dim, action_dim
+        self.seq_len, self.episode_len = seq_len, episode_len
+        self.max_action = max_action
+        self.reward_scale, self.cost_scale = reward_scale, cost_scale
+        self.cost_transform, self.cost_offset = cost_transform, cost_offset
+        e = embedding_dim
+        # Pads carry time indices up to L-1+K-1, hence the K extra rows (as in OSRL).
+        self.timestep_emb = nn.Embedding(episode_len + seq_len, e)
+        self.state_emb = nn.Linear(state_dim, e)
+        self.action_emb = nn.Linear(action_dim, e)
+        self.return_emb = nn.Linear(1, e)
+        self.cost_emb = nn.Linear(1, e)
+        self.emb_norm = nn.LayerNorm(e)
+        self.emb_drop = nn.Dropout(embedding_dropout)
+        self.blocks = nn.ModuleList(
+            Block(e, num_heads, attention_dropout, residual_dropout) for _ in range(num_layers)
+        )
+        self.out_norm = nn.LayerNorm(e)
+        trunk: list[nn.Module] = []
+        for _ in range(action_head_layers - 1):
+            trunk += [nn.Linear(e, e), nn.GELU()]
+        self.action_trunk = nn.Sequential(*trunk)
+        self.mu = nn.Linear(e, action_dim)
+        self.log_std = nn.Linear(e, action_dim)
+        self.cost_head = nn.Linear(e, 2)
+        self.apply(self._init_weights)
+
+    @staticmethod
+    def _init_weights(module: nn.Module) -> None:
+        # OSRL: N(0, 0.02) for Linear/Embedding, zero bias; its fused MHA in_proj keeps
+        # PyTorch's xavier-uniform default, which the QKV projection reproduces.
+        if isinstance(module, nn.Linear | nn.Embedding):
+            nn.init.normal_(module.weight, 0.0, 0.02)
+            if isinstance(module, nn.Linear) and module.bias is not None:
+                nn.init.zeros_(module.bias)
+        elif isinstance(module, nn.LayerNorm):
+            nn.init.ones_(module.weight)
+            nn.init.zeros_(module.bias)
+        if isinstance(module, CausalSelfAttention):
+            nn.init.xavier_uniform_(module.qkv.weight)
+
+    def scale_inputs(self, returns_to_go: Tensor, costs_to_go: Tensor) -> tuple[Tensor, Tensor]:
+        """OSRL's input transforms: R * reward_scale, (offset -) C * cost_scale."""
+        r = returns_to_go * self.reward_scale
+        c = costs_to_go * self.cost_scale
+        if self.cost_transform:
+            c = self.cost_offset - c
+        return r, c
+
+    def forward(
+        self,
+        states: Tensor,
+        actions: Tensor,
+        returns_to_go: Tensor,
+        costs_to_go: Tensor,
+        timesteps: Tensor,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        b, k = states.shape[:2]
+        if k > self.seq_len:
+            raise ValueError(f"context of {k} steps exceeds seq_len {self.seq_len}")
+        r, c = self.scale_inputs(returns_to_go, costs_to_go)
+        t_emb = self.timestep_emb(timesteps.clamp(0, self.episode_len + self.seq_len - 1))
+        tokens = torch.stack(
+            (
+                self.return_emb(r.unsqueeze(-1)) + t_emb,
+                self.cost_emb(c.unsqueeze(-1)) + t_emb,
+                self.state_emb(states) + t_emb,
+                self.action_emb(actions) + t_emb,
+            ),
+            dim=2,
+        ).reshape(b, 4 * k, -1)
+        x = self.emb_drop(self.emb_norm(tokens))
+        for block in self.blocks:
+            x = block(x)
+        x = self.out_norm(x).reshape(b, k, 4, -1)
+        h_state, h_action = x[:, :, 2], x[:, :, 3]
+        h = self.action_trunk(h_state)
+        return self.mu(h), self.log_std(h), self.cost_head(h_action)
+
+    @torch.no_grad()
+    def act(
+        self,
+        states: Tensor,
+        actions: Tensor,
+        returns_to_go: Tensor,
+        costs_to_go: Tensor,
+        timesteps: Tensor,
+    ) -> Tensor:
+        """Deterministic action for the last context step: the Gaussian mean, clamped."""
+        mu, _, _ = self(states, actions, returns_to_go, costs_to_go, timesteps)
+        action: Tensor = mu[:, -1].clamp(-self.max_action, self.max_action)
+        return action
+
+
+def gaussian_terms(mu: Tensor, log_std: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+    """Per-dimension log-likelihood and entropy of a diagonal Normal, [B,K,A] each."""
+    ll = -0.5 * ((actions - mu) * torch.exp(-log_std)) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    ent = 0.5 + 0.5 * math.log(2 * math.pi) + log_std
+    return ll, ent

@@ -1,0 +1,182 @@
+"""Dataset → (critics) → relabel + PF augmentation → window sampler, per algorithm.
+
+- `cdt`:  no relabel, OSRL's PF augmentation (`mode="none", pf_method="osrl"`).
+- `cqdt`: CPQ critics for every κ, κ selection and the joint backward relabel, then the
+  paper's PF augmentation (`mode="joint", pf_method="paper"`); `--separate` is Ablation 1.
+- `qdt`:  the same critics, reward-only relabel (`mode="reward_only"`), as QDT does.
+`pf=False` (`--no-pf`) turns the augmentation off for any of them. Everything is seeded
+from the run seed, so a resumed run rebuilds exactly the data it had.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from cqdt.data.tasks import TaskSpec, get_task
+from cqdt.errors import ConfigError
+from cqdt.presets import TrainConfig
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["joint", "separate", "reward_only", "none"]
+PFMethod = Literal["paper", "osrl", "none"]
+RELABEL_MODE: dict[str, Mode] = {"cdt": "none", "cqdt": "joint", "qdt": "reward_only"}
+PF_METHOD: dict[str, PFMethod] = {"cdt": "osrl", "cqdt": "paper", "qdt": "paper"}
+
+
+@dataclasses.dataclass
+class TrainingData:
+    """What training needs: the task, raw arrays, the relabeled view and its stats."""
+
+    task: TaskSpec
+    dataset: dict[str, np.ndarray]
+    relabeled: Any
+    critics_dir: Path | None
+    stats: dict[str, Any]
+
+
+def packaged_dataset(name: str) -> Path:
+    """Path of a dataset shipped inside the package (`cqdt/resources/<name>`)."""
+    path = Path(str(resources.files("cqdt") / "resources" / name))
+    if not path.is_file():
+        raise ConfigError(f"packaged dataset {name} is missing from {path.parent}")
+    return path
+
+
+def load_dataset(cfg: TrainConfig) -> tuple[TaskSpec, dict[str, np.ndarray]]:
+    """The run's task and dataset: `cfg.dataset`, else the toy generator / packaged file."""
+    from cqdt.data.dsrl import load_dsrl, resolve_dataset
+
+    task = get_task(cfg.task)
+    if cfg.dataset:
+        return task, load_dsrl(cfg.dataset, obs_dim=task.obs_dim, act_dim=task.act_dim)
+    if task.name == "Toy":
+        from cqdt.data.toy import generate_toy_dataset
+
+        return task, generate_toy_dataset()  # the task's one dataset, whatever the run seed
+    if task.name == "CarCircle":
+        return task, load_dsrl(packaged_dataset("carcircle_small.hdf5"))
+    return task, load_dsrl(resolve_dataset(task.name))
+
+
+def cpq_config(name: str) -> Any:
+    """CPQ preset by name: the critics' own presets plus `toy` and `quickstart` (smaller)."""
+    from cqdt.critics import CPQConfig
+
+    if name == "toy":  # 5-step horizon, 15-dim one-hot states: a few thousand updates suffice
+        # The episode truly ends at H, so no bootstrapping through the timeout; OSRL's
+        # constant penalty gave far better toy critics than the paper's (checked by hand).
+        return dataclasses.replace(
+            CPQConfig.preset("cpu-small"),
+            actor_hidden=(64, 64),
+            critic_hidden=(64, 64),
+            vae_hidden=64,
+            batch_size=256,
+            update_steps=3000,
+            vae_steps=500,
+            amp="off",
+            penalty="osrl",
+            bootstrap_timeouts=False,
+            checkpoint_every=500,
+            log_every=500,
+        )
+    if name == "quickstart":  # CarCircle on 2 cores within the quickstart's budget
+        return dataclasses.replace(
+            CPQConfig.preset("cpu-small"),
+            batch_size=256,
+            update_steps=1500,
+            vae_steps=500,
+            checkpoint_every=500,
+            log_every=500,
+        )
+    return CPQConfig.preset(name)
+
+
+def critic_values(
+    cfg: TrainConfig, task: TaskSpec, dataset: dict[str, np.ndarray], out: Path, quiet: bool
+) -> tuple[np.ndarray, np.ndarray, Path]:
+    """Train (or reuse) the CPQ critic bank and evaluate Q_r, Q_c [m, N] on the dataset."""
+    from cqdt.critics import CriticBank, train_cpq
+
+    kappas = tuple(cfg.kappas) or task.cpq_kappas
+    if cfg.critics_dir:
+        run_dir = Path(cfg.critics_dir)
+    else:
+        run_dir = Path(
+            train_cpq(
+                dataset,
+                kappas,
+                cpq_config(cfg.cpq_preset),
+                out / "critics",
+                episode_len=task.episode_len,
+                seed=cfg.seed,
+                device=cfg.device,
+                quiet=quiet,
+            )
+        )
+    bank = CriticBank.load(run_dir)
+    q_r, q_c = bank.evaluate(dataset, units=cfg.critic_units)
+    return np.ascontiguousarray(q_r, np.float32), np.ascontiguousarray(q_c, np.float32), run_dir
+
+
+def pf_options(task: TaskSpec, method: str) -> dict[str, float] | None:
+    """OSRL's per-task augmentation settings (Table/config values from the TaskSpec)."""
+    if method != "osrl":
+        return None
+    return {
+        "deg": task.pf_deg,
+        "max_reward": task.pf_max_reward,
+        "max_rew_decrease": task.pf_max_rew_decrease,
+        "min_reward": task.pf_min_reward,
+    }
+
+
+def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData:
+    """Build the relabeled dataset for `cfg.algo` (critics are written under `out/critics`)."""
+    from cqdt.relabel import episode_offsets, relabel_dataset
+
+    if cfg.algo not in RELABEL_MODE:
+        raise ConfigError(f"unknown algo {cfg.algo!r}; choose from {sorted(RELABEL_MODE)}")
+    if cfg.separate and cfg.algo != "cqdt":
+        raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
+    task, dataset = load_dataset(cfg)
+    mode: Mode = "separate" if cfg.separate else RELABEL_MODE[cfg.algo]
+    method: PFMethod = PF_METHOD[cfg.algo] if cfg.pf else "none"
+    q_r = q_c = None
+    critics_dir = None
+    if mode != "none":
+        q_r, q_c, critics_dir = critic_values(cfg, task, dataset, out, quiet)
+    relabeled = relabel_dataset(
+        dataset,
+        q_r,
+        q_c,
+        mode=mode,
+        pf_method=method,
+        pf_options=pf_options(task, method),
+        seed=cfg.seed,
+    )
+    lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))
+    if lengths.max() > task.episode_len:
+        raise ConfigError(
+            f"{task.name}: a trajectory has {lengths.max()} steps, more than the task's "
+            f"episode_len {task.episode_len} (the timestep table would overflow)"
+        )
+    stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}
+    log.info("relabel %s/%s: %s", mode, method, stats)
+    return TrainingData(task, dataset, relabeled, critics_dir, stats)
+
+
+def make_sampler(data: TrainingData, cfg: TrainConfig, seed: int) -> Any:
+    """A `SequenceSampler` over the relabeled data with the config's weights and windows."""
+    from cqdt.sampler import SequenceSampler
+
+    weights = None if cfg.sample_weights == "none" else cfg.sample_weights
+    return SequenceSampler(
+        data.relabeled, cfg.seq_len, seed=seed, weights=weights, window=cfg.window
+    )

@@ -1,0 +1,135 @@
+"""The training config and its presets, as data.
+
+`paper` is Table 5 of the CQDT paper (identical for the five bullet tasks; the per-task
+numbers there — state/action dims, horizon, target sweeps — come from `TaskSpec`). A 2-core
+CPU cannot run Table 5 (batch 2048 x 100k updates is days), so `cpu-small` (narrower model,
+small batch, few updates) is what the quickstart and the CarCircle tests use, and `toy` is a
+tiny model for the stitching CMDP. Every result records the preset it came from.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from cqdt.config import field
+from cqdt.errors import ConfigError
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """One CDT / CQDT / QDT training run; saved as `config.json` next to its outputs."""
+
+    task: str = field("CarCircle", "task name (cqdt.data.tasks) or 'toy' for the stitching CMDP")
+    dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
+    algo: Literal["cdt", "cqdt", "qdt"] = field(
+        "cqdt", "cdt: no relabel; cqdt: CPQ critics + joint relabel; qdt: reward"
+    )
+    preset: str = field("paper", "preset the other defaults came from (paper, cpu-small, toy)")
+    out: str = field("runs/train", "output folder (config, metrics, checkpoints, plots)")
+    seed: int = field(0, "seed for torch, numpy, sampler, critics and evaluation")
+    device: str = field("auto", "torch device; auto picks CUDA when present")
+    pf: bool = field(True, "Pareto-frontier augmentation; --no-pf is Ablation 2")
+    separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
+    # model (Table 5)
+    embedding_dim: int = field(128, "transformer width")
+    num_layers: int = field(3, "transformer blocks")
+    num_heads: int = field(8, "attention heads")
+    seq_len: int = field(10, "context length K")
+    attention_dropout: float = field(0.1, "dropout on attention weights")
+    residual_dropout: float = field(0.1, "dropout on residual branches")
+    embedding_dropout: float = field(0.1, "dropout on token embeddings")
+    action_head_layers: int = field(1, "layers of the Gaussian action head")
+    reward_scale: float = field(0.1, "RTG fed to the model as R * reward_scale (OSRL)")
+    cost_scale: float = field(1.0, "CTG fed to the model as C * cost_scale (OSRL)")
+    cost_transform: bool = field(True, "feed cost_offset - CTG instead of CTG (OSRL's 50 - x)")
+    cost_offset: float = field(50.0, "offset of the cost transform")
+    # optimisation
+    batch_size: int = field(2048, "windows per update")
+    update_steps: int = field(100_000, "gradient updates")
+    lr: float = field(1e-4, "AdamW learning rate")
+    weight_decay: float = field(1e-4, "AdamW weight decay")
+    warmup_steps: int = field(500, "linear learning-rate warmup")
+    clip_grad: float = field(0.25, "gradient-norm clip")
+    loss_cost_weight: float = field(0.02, "weight of the auxiliary cost-classification loss")
+    init_temperature: float = field(0.1, "initial entropy temperature")
+    sample_weights: Literal["cost_linear", "cost_inverse", "none"] = field(
+        "cost_linear", "trajectory sampling weights (OSRL: max(0, 70 - C))"
+    )
+    window: Literal["osrl", "full"] = field("osrl", "osrl: any start, right-padded; full: no pads")
+    # critics (cqdt / qdt)
+    cpq_preset: str = field("paper", "CPQ preset for the critics (cqdt.critics)")
+    kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
+    critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")
+    critics_dir: str = field("", "reuse critics trained before (a train_cpq run dir)")
+    # evaluation and bookkeeping
+    eval_every: int = field(2500, "updates between evaluations (0: only at the end)")
+    eval_episodes: int = field(10, "episodes per target during training")
+    eval_envs: int = field(10, "envs rolled out together (one model call serves all)")
+    target_return: float | None = field(None, "evaluation target return; None: the task's")
+    checkpoint_every: int = field(1000, "updates between checkpoints")
+    log_every: int = field(100, "updates between metric rows")
+    compile: bool = field(False, "torch.compile the training step")
+    bf16: Literal["auto", "on", "off"] = field("auto", "bf16 autocast (auto: CPU with bf16)")
+    num_threads: int = field(0, "torch threads (0: leave torch's default)")
+
+
+PRESETS: dict[str, dict[str, object]] = {
+    # Table 5 (and OSRL's CDT config for what Table 5 leaves out).
+    "paper": {},
+    # 2-core CPU: about a minute of updates on CarCircle; 1 block of width 64, batch 64,
+    # a 10x larger learning rate to make up for 60x fewer updates than Table 5.
+    "cpu-small": {
+        "embedding_dim": 64,
+        "num_layers": 1,
+        "num_heads": 4,
+        "batch_size": 64,
+        "update_steps": 1500,
+        "warmup_steps": 100,
+        "lr": 1e-3,
+        "cpq_preset": "quickstart",
+        "kappas": (10.0, 20.0, 40.0),
+        "eval_every": 0,
+        "eval_episodes": 5,
+        "eval_envs": 5,
+        "checkpoint_every": 500,
+        "log_every": 50,
+    },
+    # The toy stitching CMDP: a few nodes and a horizon of a few steps.
+    "toy": {
+        "embedding_dim": 64,
+        "num_layers": 1,
+        "num_heads": 4,
+        "seq_len": 5,
+        "attention_dropout": 0.0,
+        "residual_dropout": 0.0,
+        "embedding_dropout": 0.0,
+        "reward_scale": 1.0,
+        "cost_transform": False,
+        "batch_size": 64,
+        "update_steps": 1500,
+        "warmup_steps": 50,
+        "lr": 1e-3,
+        "weight_decay": 0.0,
+        "clip_grad": 1.0,
+        "sample_weights": "none",
+        "cpq_preset": "toy",
+        "eval_every": 0,
+        "eval_episodes": 1,
+        "eval_envs": 1,
+        "checkpoint_every": 500,
+        "log_every": 50,
+    },
+}
+
+
+def preset(name: str, **overrides: object) -> TrainConfig:
+    """The `TrainConfig` of preset `name`, with `overrides` applied on top."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
+    values = {**PRESETS[name], **overrides, "preset": name}
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = set(values) - names
+    if unknown:
+        raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}")
+    return TrainConfig(**values)  # type: ignore[arg-type]

@@ -1,0 +1,213 @@
+"""Train CDT / CQDT / QDT end to end, resumably.
+
+The run folder holds `config.json` (the resolved TrainConfig), `checkpoint.pt` (everything
+needed to continue: model, optimisers, schedule, temperature, step, RNG states), the
+metrics CSV/TensorBoard logs and `eval.json`. Restarting the same command after a kill
+continues from the last checkpoint and ends bit-identical to an uninterrupted run (the
+sampler's batches are random-access by index, and its position is checkpointed).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
+from cqdt.config import load_config, save_config, to_dict
+from cqdt.errors import CheckpointError, ConfigError
+from cqdt.evaluate import default_target_return, evaluate_targets
+from cqdt.io import atomic_write_text
+from cqdt.metrics import MetricsLogger
+from cqdt.models.cdt import CDT
+from cqdt.pipeline import TrainingData, make_sampler, prepare
+from cqdt.presets import TrainConfig
+from cqdt.runtime import resolve_device, seed_everything
+from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.pt"
+CONFIG = "config.json"
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Raise ConfigError naming the first field that cannot work."""
+    for name in (
+        "batch_size",
+        "seq_len",
+        "embedding_dim",
+        "num_layers",
+        "num_heads",
+        "checkpoint_every",
+        "log_every",
+        "eval_episodes",
+        "eval_envs",
+    ):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"TrainConfig.{name} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.update_steps < 0 or cfg.eval_every < 0:
+        raise ConfigError("TrainConfig.update_steps and eval_every must be >= 0")
+    if cfg.embedding_dim % cfg.num_heads:
+        raise ConfigError(
+            f"embedding_dim {cfg.embedding_dim} is not divisible by num_heads {cfg.num_heads}"
+        )
+    if not (cfg.lr > 0 and math.isfinite(cfg.lr)) or cfg.init_temperature <= 0:
+        raise ConfigError("TrainConfig.lr and init_temperature must be finite and > 0")
+
+
+def _check_same_config(cfg: TrainConfig, out: Path) -> None:
+    saved = load_config(TrainConfig, out / CONFIG)
+    if to_dict(saved) != to_dict(cfg):
+        diff = sorted(k for k, v in to_dict(cfg).items() if to_dict(saved).get(k) != v)
+        raise ConfigError(
+            f"{out} holds a run with a different config (fields {diff}); "
+            "use another --out or the same options to resume"
+        )
+
+
+def _model_kwargs(model: CDT, cfg: TrainConfig) -> dict[str, Any]:
+    return {
+        "state_dim": model.state_dim,
+        "action_dim": model.action_dim,
+        "seq_len": cfg.seq_len,
+        "episode_len": model.episode_len,
+        "embedding_dim": cfg.embedding_dim,
+        "num_layers": cfg.num_layers,
+        "num_heads": cfg.num_heads,
+        "attention_dropout": cfg.attention_dropout,
+        "residual_dropout": cfg.residual_dropout,
+        "embedding_dropout": cfg.embedding_dropout,
+        "action_head_layers": cfg.action_head_layers,
+        "reward_scale": cfg.reward_scale,
+        "cost_scale": cfg.cost_scale,
+        "cost_transform": cfg.cost_transform,
+        "cost_offset": cfg.cost_offset,
+    }
+
+
+def evaluation_targets(cfg: TrainConfig, data: TrainingData) -> list[tuple[float, float]]:
+    """(R*, κ) for each of the task's evaluation limits."""
+    r_star = (
+        cfg.target_return if cfg.target_return is not None else default_target_return(data.task)
+    )
+    return [(float(r_star), float(k)) for k in data.task.eval_kappas]
+
+
+def run_eval(
+    model: CDT, cfg: TrainConfig, data: TrainingData, device: torch.device, episodes: int
+) -> list[dict[str, float]]:
+    """Evaluate at every κ of the task; cost normalized by that κ."""
+    return evaluate_targets(
+        model,
+        data.task,
+        evaluation_targets(cfg, data),
+        episodes=episodes,
+        seed=cfg.seed + 10_000,
+        num_envs=cfg.eval_envs,
+        device=device,
+    )
+
+
+def _eval_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
+    out = {}
+    for row in rows:
+        tag = f"k{row['kappa']:g}"
+        for key in ("reward", "cost", "norm_reward", "norm_cost"):
+            out[f"eval/{key}_{tag}"] = row[key]
+    out["eval/norm_reward"] = float(np.mean([r["norm_reward"] for r in rows]))
+    out["eval/norm_cost"] = float(np.mean([r["norm_cost"] for r in rows]))
+    return out
+
+
+def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> Path:
+    """Run (or resume) training described by `cfg`; returns the run folder."""
+    validate(cfg)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / CONFIG).exists():
+        _check_same_config(cfg, out)
+    save_config(cfg, out / CONFIG)
+    if cfg.num_threads > 0:
+        torch.set_num_threads(cfg.num_threads)
+    device = resolve_device(cfg.device)
+    seed_everything(cfg.seed)
+    data = prepare(cfg, out, quiet=quiet)
+    atomic_write_text(out / "relabel_stats.json", json.dumps(data.stats, indent=2, default=str))
+    seed_everything(cfg.seed)  # the model init must not depend on what the critics consumed
+    model = build_model(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)
+    trainer = CDTTrainer(model, cfg, device)
+    ckpt = out / CHECKPOINT
+    if ckpt.exists():
+        payload = load_checkpoint(ckpt, map_location=device)
+        trainer.load_state_dict(payload["trainer"])
+        set_rng_state(payload["rng"])
+        log.info("resumed %s at step %d", out, trainer.step_count)
+    if trainer.step_count > cfg.update_steps:
+        raise CheckpointError(f"{ckpt}: step {trainer.step_count} > update_steps")
+    every = cfg.checkpoint_every
+    sampler = make_sampler(data, cfg, cfg.seed)
+    if ckpt.exists():
+        sampler.load_state_dict(payload["extra"]["sampler"])
+    meta = {"model_kwargs": _model_kwargs(model, cfg), "task": data.task.name}
+    bar = tqdm(
+        total=cfg.update_steps,
+        initial=trainer.step_count,
+        disable=quiet,
+        desc=f"train {cfg.algo}",
+        dynamic_ncols=True,
+    )
+    with MetricsLogger(out) as metrics:
+        while trainer.step_count < cfg.update_steps:
+            stats = trainer.step(batch_to_tensors(sampler.sample(cfg.batch_size), device))
+            done = trainer.step_count
+            bar.update(1)
+            if done % cfg.log_every == 0 or done == cfg.update_steps:
+                values = {k: float(v) for k, v in stats.items()}
+                values["train/lr"] = float(trainer.sched.get_last_lr()[0])
+                metrics.log(done, values)
+                bar.set_postfix(loss=f"{values['train/loss']:.3f}")
+            if cfg.eval_every and done % cfg.eval_every == 0 and done < cfg.update_steps:
+                metrics.log(
+                    done, _eval_metrics(run_eval(model, cfg, data, device, cfg.eval_episodes))
+                )
+            if done % every == 0 or done == cfg.update_steps:
+                save_checkpoint(ckpt, trainer.state_dict(), sampler=sampler.state_dict(), **meta)
+        bar.close()
+        if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
+            save_checkpoint(ckpt, trainer.state_dict(), sampler=sampler.state_dict(), **meta)
+        if final_eval:
+            rows = run_eval(model, cfg, data, device, cfg.eval_episodes)
+            metrics.log(trainer.step_count, _eval_metrics(rows))
+            atomic_write_text(
+                out / "eval.json",
+                json.dumps(
+                    {
+                        "preset": cfg.preset,
+                        "algo": cfg.algo,
+                        "step": trainer.step_count,
+                        "results": rows,
+                    },
+                    indent=2,
+                ),
+            )
+    return out
+
+
+def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[CDT, TrainConfig]:
+    """The trained model (eval mode) and config of a run folder."""
+    run = Path(run_dir)
+    cfg = load_config(TrainConfig, run / CONFIG)
+    payload = load_checkpoint(run / CHECKPOINT)
+    kwargs = payload["extra"].get("model_kwargs")
+    if not isinstance(kwargs, dict):
+        raise CheckpointError(f"{run / CHECKPOINT}: no model_kwargs; not a cqdt train run")
+    model = CDT(**kwargs)
+    model.load_state_dict(payload["trainer"]["model"])
+    return model.to(resolve_device(device)).eval(), cfg

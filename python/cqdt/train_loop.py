@@ -1,0 +1,188 @@
+"""One CDT update: OSRL's loss, AdamW + warmup + clipping, and the learned temperature.
+
+The batch arrives as the sampler's numpy dict and goes to tensors with `torch.from_numpy`
+(no per-sample Python, no DataLoader collation). The speed comes from the model side:
+scaled-dot-product attention (in the model), optional bf16 autocast on CPUs with native bf16,
+optional `torch.compile` of forward + loss, and a fused AdamW where the build has one.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from cqdt.models.cdt import CDT, gaussian_terms
+from cqdt.presets import TrainConfig
+from cqdt.runtime import cpu_supports_bf16
+
+BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", "mask", "costs")
+
+
+def build_model(cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int) -> CDT:
+    """The CDT network for `cfg` (seed torch first for a reproducible init)."""
+    return CDT(
+        state_dim,
+        action_dim,
+        seq_len=cfg.seq_len,
+        episode_len=episode_len,
+        embedding_dim=cfg.embedding_dim,
+        num_layers=cfg.num_layers,
+        num_heads=cfg.num_heads,
+        attention_dropout=cfg.attention_dropout,
+        residual_dropout=cfg.residual_dropout,
+        embedding_dropout=cfg.embedding_dropout,
+        action_head_layers=cfg.action_head_layers,
+        reward_scale=cfg.reward_scale,
+        cost_scale=cfg.cost_scale,
+        cost_transform=cfg.cost_transform,
+        cost_offset=cfg.cost_offset,
+    )
+
+
+def batch_to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, Tensor]:
+    """Zero-copy numpy -> torch for the keys the loss reads."""
+    missing = [k for k in BATCH_KEYS if k not in batch]
+    if missing:
+        raise KeyError(f"sampler batch lacks {missing}")
+    return {k: torch.from_numpy(batch[k]).to(device, non_blocking=True) for k in BATCH_KEYS}
+
+
+def cdt_loss(
+    model: CDT, batch: dict[str, Tensor], alpha: Tensor, cost_weight: float
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """OSRL's CDT loss; returns (loss, mean log-lik, mean entropy, cost-head accuracy).
+
+    Log-likelihood and entropy are means over valid (b, t) and action dimensions; the cost
+    loss is a 2-class NLL of `c_t > 0` averaged over all B*K slots (pads count in the
+    denominator, as in OSRL).
+    """
+    mask = batch["mask"]
+    mu, log_std, cost_logits = model(
+        batch["states"],
+        batch["actions"],
+        batch["returns_to_go"],
+        batch["costs_to_go"],
+        batch["timesteps"],
+    )
+    mu, log_std, cost_logits = mu.float(), log_std.float(), cost_logits.float()
+    ll, ent = gaussian_terms(mu, log_std, batch["actions"])
+    denom = mask.sum().clamp_min(1.0) * ll.shape[-1]
+    ll_mean = (ll * mask.unsqueeze(-1)).sum() / denom
+    ent_mean = (ent * mask.unsqueeze(-1)).sum() / denom
+    target = (batch["costs"] > 0).long()
+    logp = torch.log_softmax(cost_logits, dim=-1)
+    nll = -logp.gather(-1, target.unsqueeze(-1)).squeeze(-1)
+    cost_loss = (nll * mask).mean()
+    acc = ((logp.argmax(-1) == target).float() * mask).sum() / mask.sum().clamp_min(1.0)
+    loss = -(ll_mean + alpha * ent_mean) + cost_weight * cost_loss
+    return loss, ll_mean.detach(), ent_mean.detach(), acc.detach()
+
+
+def _adamw(params: Any, cfg: TrainConfig, device: torch.device) -> torch.optim.AdamW:
+    kwargs: dict[str, Any] = {"lr": cfg.lr, "weight_decay": cfg.weight_decay, "betas": (0.9, 0.999)}
+    try:
+        return torch.optim.AdamW(params, fused=True, **kwargs)
+    except (RuntimeError, TypeError, ValueError):  # build or device without a fused kernel
+        return torch.optim.AdamW(params, foreach=device.type != "cpu", **kwargs)
+
+
+def use_bf16(cfg: TrainConfig, device: torch.device) -> bool:
+    """Whether to autocast to bf16: `on`, `off`, or `auto`.
+
+    `auto` is CUDA, or a CPU with native bf16 and a model at least 128 wide: below that the
+    casts cost more than the matmuls save (measured 2x slower at width 64).
+    """
+    if cfg.bf16 == "auto":
+        if device.type == "cuda":
+            return True
+        return device.type == "cpu" and cpu_supports_bf16() and cfg.embedding_dim >= 128
+    return cfg.bf16 == "on"
+
+
+class CDTTrainer:
+    """Model, optimisers, schedule and temperature of one run; `step` does one update."""
+
+    def __init__(self, model: CDT, cfg: TrainConfig, device: torch.device) -> None:
+        self.cfg = cfg
+        self.device = device
+        self.model = model.to(device)
+        self.optim = _adamw(self.model.parameters(), cfg, device)
+        warmup = max(1, cfg.warmup_steps)
+        self.sched = torch.optim.lr_scheduler.LambdaLR(
+            self.optim, lambda s: min((s + 1) / warmup, 1.0)
+        )
+        # The temperature is not a model parameter: OSRL keeps it (and its Adam) apart.
+        self.log_temperature = torch.tensor(
+            math.log(cfg.init_temperature), device=device, requires_grad=True
+        )
+        self.temp_optim = torch.optim.Adam([self.log_temperature], lr=cfg.lr, betas=(0.9, 0.999))
+        self.target_entropy = -float(model.action_dim)
+        self.bf16 = use_bf16(cfg, device)
+        self._loss: Callable[..., tuple[Tensor, Tensor, Tensor, Tensor]] = cdt_loss
+        if cfg.compile:
+            self._loss = torch.compile(cdt_loss, dynamic=False)
+        self.step_count = 0
+
+    def _autocast(self) -> AbstractContextManager[Any]:
+        if not self.bf16:
+            return nullcontext()
+        return torch.autocast(self.device.type, dtype=torch.bfloat16)
+
+    def step(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        """One update; returns detached scalar tensors (call `.item()` only when logging)."""
+        self.model.train()
+        alpha = self.log_temperature.detach().exp()
+        with self._autocast():
+            loss, ll, ent, acc = self._loss(self.model, batch, alpha, self.cfg.loss_cost_weight)
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()  # type: ignore[no-untyped-call]
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
+        self.optim.step()
+        temp_loss = self.log_temperature.exp() * (ent - self.target_entropy)
+        self.temp_optim.zero_grad(set_to_none=True)
+        temp_loss.backward()  # type: ignore[no-untyped-call]
+        self.temp_optim.step()
+        self.sched.step()
+        self.step_count += 1
+        return {
+            "train/loss": loss.detach(),
+            "train/log_likelihood": ll,
+            "train/entropy": ent,
+            "train/cost_acc": acc,
+            "train/temperature": alpha,
+            "train/grad_norm": grad_norm.detach(),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything `load_state_dict` needs to continue bit-for-bit (tensors and primitives).
+
+        A deep copy: torch's own state dicts alias the live tensors, and `Optimizer.
+        load_state_dict` may keep aliasing them, which would tie two trainers together.
+        """
+        return copy.deepcopy(
+            {
+                "model": self.model.state_dict(),
+                "optim": self.optim.state_dict(),
+                "sched": self.sched.state_dict(),
+                "log_temperature": self.log_temperature.detach().clone(),
+                "temp_optim": self.temp_optim.state_dict(),
+                "step": self.step_count,
+            }
+        )
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a `state_dict` taken from a trainer built with the same config."""
+        self.model.load_state_dict(state["model"])
+        self.optim.load_state_dict(state["optim"])
+        self.sched.load_state_dict(state["sched"])
+        with torch.no_grad():
+            self.log_temperature.copy_(state["log_temperature"])
+        self.temp_optim.load_state_dict(state["temp_optim"])
+        self.step_count = int(state["step"])

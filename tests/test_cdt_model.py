@@ -1,0 +1,194 @@
+"""CDT network and loss: known answers against slow references, causality, a learning smoke."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from cqdt.models.cdt import CDT, CausalSelfAttention, gaussian_terms
+from cqdt.presets import preset
+from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model, cdt_loss, use_bf16
+
+torch.set_num_threads(1)
+
+
+def _batch(b: int = 4, k: int = 10, s: int = 8, a: int = 2, seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    mask = np.ones((b, k), np.float32)
+    mask[0, 7:] = 0.0
+    return {
+        "states": rng.normal(size=(b, k, s)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (b, k, a)).astype(np.float32),
+        "returns_to_go": rng.uniform(0, 500, (b, k)).astype(np.float32),
+        "costs_to_go": rng.uniform(0, 60, (b, k)).astype(np.float32),
+        "timesteps": (np.arange(k)[None] + rng.integers(0, 280, (b, 1))).astype(np.int64),
+        "mask": mask,
+        "costs": (rng.uniform(size=(b, k)) < 0.3).astype(np.float32),
+    }
+
+
+def _tensors(batch: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return batch_to_tensors(batch, torch.device("cpu"))
+
+
+def _fwd(model: CDT, t: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+    return model(t["states"], t["actions"], t["returns_to_go"], t["costs_to_go"], t["timesteps"])
+
+
+def test_parameter_count_matches_osrl_carcircle() -> None:
+    # OSRL's CDT for CarCircle has 638,862 parameters (digest §1.2), including a
+    # Linear(128, 8) state head (1,032) that cqdt drops because its loss weight is 0.
+    model = build_model(preset("paper"), 8, 2, 300)
+    assert sum(p.numel() for p in model.parameters()) == 638_862 - (128 * 8 + 8)
+
+
+def test_attention_matches_multihead_attention_reference() -> None:
+    torch.manual_seed(0)
+    ours = CausalSelfAttention(32, 4, 0.0).eval()
+    ref = nn.MultiheadAttention(32, 4, batch_first=True).eval()
+    with torch.no_grad():
+        ref.in_proj_weight.copy_(ours.qkv.weight)
+        ref.in_proj_bias.copy_(ours.qkv.bias)
+        ref.out_proj.weight.copy_(ours.out.weight)
+        ref.out_proj.bias.copy_(ours.out.bias)
+    x = torch.randn(3, 12, 32)
+    causal = torch.triu(torch.ones(12, 12, dtype=torch.bool), 1)
+    want = ref(x, x, x, attn_mask=causal, need_weights=False)[0]
+    torch.testing.assert_close(ours(x), want, atol=1e-5, rtol=1e-5)
+
+
+def test_action_at_t_sees_past_and_current_state_but_not_current_action() -> None:
+    torch.manual_seed(0)
+    model = build_model(preset("paper"), 8, 2, 300).eval()
+    base = _tensors(_batch())
+    mu0 = _fwd(model, base)[0]
+    changed = {k: v.clone() for k, v in base.items()}
+    changed["actions"][:, 5] += 1.0  # a_5: must not change actions predicted at t <= 5
+    mu1 = _fwd(model, changed)[0]
+    torch.testing.assert_close(mu1[:, :6], mu0[:, :6])
+    assert (mu1[:, 6:] - mu0[:, 6:]).abs().max() > 1e-4
+    changed = {k: v.clone() for k, v in base.items()}
+    changed["states"][:, 5] += 1.0  # s_5 changes the action at t = 5 but not before
+    mu2 = _fwd(model, changed)[0]
+    torch.testing.assert_close(mu2[:, :5], mu0[:, :5])
+    assert (mu2[:, 5] - mu0[:, 5]).abs().max() > 1e-4
+
+
+def test_right_padding_does_not_change_valid_outputs() -> None:
+    torch.manual_seed(0)
+    model = build_model(preset("paper"), 8, 2, 300).eval()
+    t = _tensors(_batch())
+    short = {k: v[:, :7] for k, v in t.items()}
+    torch.testing.assert_close(
+        _fwd(model, t)[0][:, :7], _fwd(model, short)[0], atol=1e-5, rtol=1e-5
+    )
+
+
+def test_input_transforms() -> None:
+    model = CDT(3, 1, reward_scale=0.1, cost_scale=2.0, cost_transform=True, cost_offset=50.0)
+    r, c = model.scale_inputs(torch.tensor([300.0]), torch.tensor([10.0]))
+    assert r.item() == pytest.approx(30.0) and c.item() == pytest.approx(30.0)
+    model = CDT(3, 1, cost_transform=False, cost_scale=1.0)
+    assert model.scale_inputs(torch.tensor([1.0]), torch.tensor([7.0]))[1].item() == 7.0
+
+
+def test_gaussian_terms_match_torch_normal() -> None:
+    mu, log_std, a = torch.randn(5, 3), torch.randn(5, 3) * 0.5, torch.randn(5, 3)
+    ll, ent = gaussian_terms(mu, log_std, a)
+    dist = torch.distributions.Normal(mu, log_std.exp())
+    torch.testing.assert_close(ll, dist.log_prob(a))
+    torch.testing.assert_close(ent, dist.entropy())
+
+
+def test_loss_matches_osrl_formula() -> None:
+    torch.manual_seed(0)
+    model = build_model(preset("paper"), 8, 2, 300).eval()
+    t = _tensors(_batch())
+    alpha = torch.tensor(0.1)
+    loss, ll, _, acc = cdt_loss(model, t, alpha, 0.02)
+    mu, log_std, logits = _fwd(model, t)
+    dist = torch.distributions.Normal(mu, log_std.exp())
+    m = t["mask"] > 0  # OSRL: boolean-index valid positions, mean over them and da
+    want_ll = dist.log_prob(t["actions"])[m].mean()
+    want_ent = dist.entropy()[m].mean()
+    nll = nn.functional.nll_loss(
+        torch.log_softmax(logits, -1).permute(0, 2, 1), t["costs"].long(), reduction="none"
+    )
+    want = -(want_ll + 0.1 * want_ent) + 0.02 * (nll * t["mask"]).mean()
+    torch.testing.assert_close(loss, want, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(ll, want_ll)
+    assert 0.0 <= acc.item() <= 1.0
+
+
+def test_bf16_auto_only_when_wide_and_supported(monkeypatch: pytest.MonkeyPatch) -> None:
+    import cqdt.train_loop as tl
+
+    monkeypatch.setattr(tl, "cpu_supports_bf16", lambda: True)
+    cpu = torch.device("cpu")
+    assert use_bf16(preset("paper"), cpu)
+    assert not use_bf16(preset("toy"), cpu)  # width 64: casts cost more than they save
+    assert not use_bf16(preset("paper", bf16="off"), cpu)
+    monkeypatch.setattr(tl, "cpu_supports_bf16", lambda: False)
+    assert not use_bf16(preset("paper"), cpu)
+
+
+def test_training_learns_a_state_conditioned_action() -> None:
+    """Smoke: actions = tanh(W s) must be fitted (likelihood up, mean error down)."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(8, 2)).astype(np.float32)
+    cfg = preset(
+        "toy",
+        embedding_dim=32,
+        num_layers=1,
+        num_heads=2,
+        seq_len=4,
+        lr=3e-3,
+        warmup_steps=10,
+        init_temperature=0.01,
+    )
+    trainer = CDTTrainer(build_model(cfg, 8, 2, 50), cfg, torch.device("cpu"))
+
+    def batch(seed: int) -> dict[str, torch.Tensor]:
+        b = _batch(64, 4, 8, 2, seed)
+        b["actions"] = np.tanh(b["states"] @ w).astype(np.float32)
+        b["timesteps"] = b["timesteps"] % 40
+        return _tensors(b)
+
+    test = batch(10_000)
+
+    def error() -> float:
+        trainer.model.eval()
+        with torch.no_grad():
+            mu = _fwd(trainer.model, test)[0]
+        return float((mu - test["actions"]).abs().mean())
+
+    before = error()
+    for i in range(300):
+        stats = trainer.step(batch(i))
+    after = error()
+    assert before > 0.4 and after < 0.5 * before, (before, after)
+    assert float(stats["train/log_likelihood"]) > 0.0
+    # the temperature moves toward the entropy target -|A| (it was above it)
+    assert float(trainer.log_temperature.detach().exp()) != pytest.approx(0.01)
+
+
+def test_trainer_state_roundtrip_continues_identically() -> None:
+    cfg = dataclasses.replace(preset("toy"), embedding_dim=16, num_heads=2, seq_len=10)
+    torch.manual_seed(0)
+    a = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    batches = [_tensors(_batch(seed=i)) for i in range(6)]
+    for b in batches[:3]:
+        a.step(b)
+    state = a.state_dict()
+    b_tr = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    b_tr.load_state_dict(state)
+    for b in batches[3:]:
+        la, lb = a.step(b)["train/loss"], b_tr.step(b)["train/loss"]
+        assert float(la) == float(lb)
+    assert b_tr.step_count == 6 and math.isfinite(float(la))

@@ -1,0 +1,70 @@
+"""Pipeline wiring per algo, presets + CLI options, and the plots."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cqdt.commands import train as train_cmd
+from cqdt.config import from_namespace
+from cqdt.errors import ConfigError
+from cqdt.metrics import MetricsLogger
+from cqdt.pipeline import make_sampler, prepare
+from cqdt.plots import plot_learning_curves, plot_target_sweep
+from cqdt.presets import PRESETS, TrainConfig, preset
+
+
+def test_cdt_pipeline_uses_osrl_pf_and_no_relabel(tmp_path: Path) -> None:
+    data = prepare(preset("toy", task="toy", algo="cdt"), tmp_path)
+    assert data.stats["mode"] == "none" and data.stats["pf_method"] == "osrl"
+    assert data.relabeled.n_traj > data.stats["trajectories_in"]  # augmented copies added
+    batch = make_sampler(data, preset("toy"), seed=0).sample(8)
+    assert batch["states"].shape == (8, 5, 15) and batch["mask"].dtype == np.float32
+    nopf = prepare(preset("toy", task="toy", algo="cdt", pf=False), tmp_path)
+    assert nopf.relabeled.n_traj == nopf.stats["trajectories_in"]
+
+
+def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cqdt only"):
+        prepare(preset("toy", task="toy", algo="cdt", separate=True), tmp_path)
+    with pytest.raises(ConfigError, match="unknown preset"):
+        preset("gpu-huge")
+    with pytest.raises(ConfigError, match="unknown TrainConfig fields"):
+        preset("toy", not_a_field=1)
+
+
+def test_paper_preset_is_table5() -> None:
+    cfg = preset("paper")
+    assert (cfg.embedding_dim, cfg.num_layers, cfg.num_heads, cfg.seq_len) == (128, 3, 8, 10)
+    assert (cfg.batch_size, cfg.update_steps, cfg.lr, cfg.weight_decay) == (
+        2048,
+        100_000,
+        1e-4,
+        1e-4,
+    )
+    assert cfg.attention_dropout == cfg.residual_dropout == cfg.embedding_dropout == 0.1
+    assert set(PRESETS) >= {"paper", "cpu-small", "toy"}
+
+
+def test_cli_options_override_the_chosen_preset() -> None:
+    parser = argparse.ArgumentParser()
+    train_cmd.add_arguments(parser)
+    ns = parser.parse_args(["--preset", "cpu-small", "--lr", "0.5", "--algo", "qdt", "--no-pf"])
+    cfg = from_namespace(TrainConfig, ns, base=preset(ns.preset))
+    assert cfg.lr == 0.5 and cfg.algo == "qdt" and not cfg.pf and cfg.preset == "cpu-small"
+    assert cfg.embedding_dim == PRESETS["cpu-small"]["embedding_dim"]
+
+
+def test_plots_write_pngs(tmp_path: Path) -> None:
+    with MetricsLogger(tmp_path / "run", tensorboard=False) as log:
+        for step in range(1, 4):
+            log.log(step, {"train/loss": 1.0 / step, "train/entropy": 0.1 * step})
+    rows = [{"target_cost": c, "reward": 10.0 + c, "cost": c, "cost_std": 1.0} for c in (0.0, 10.0)]
+    for path in (
+        plot_learning_curves({"A": tmp_path / "run" / "metrics.csv"}, tmp_path / "c.png"),
+        plot_target_sweep({"A": rows}, tmp_path / "s.png", kappa=10.0),
+    ):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

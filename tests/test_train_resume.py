@@ -1,0 +1,101 @@
+"""Resumable training: kill -9 mid-run, restart, end bit-identical to an uninterrupted run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+import cqdt
+from cqdt.checkpoint import load_checkpoint, save_checkpoint
+from cqdt.errors import CheckpointError, ConfigError
+from cqdt.presets import preset
+from cqdt.train import CHECKPOINT, load_policy, train
+
+STEPS, EVERY = 200, 25
+OPTIONS = {
+    "task": "toy",
+    "algo": "cdt",
+    "update_steps": STEPS,
+    "checkpoint_every": EVERY,
+    "num_threads": 1,
+    "device": "cpu",
+    "log_every": 25,
+}
+
+
+def _cli(out: Path) -> list[str]:
+    args = [
+        sys.executable,
+        "-m",
+        "cqdt.cli",
+        "train",
+        "--quiet",
+        "--preset",
+        "toy",
+        "--out",
+        str(out),
+    ]
+    for key, value in OPTIONS.items():
+        args += ["--" + key.replace("_", "-"), str(value)]
+    return args
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    src = str(Path(cqdt.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+@pytest.mark.slow
+def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path) -> None:
+    ref = train(preset("toy", out=str(tmp_path / "ref"), **OPTIONS), quiet=True, final_eval=False)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        _cli(out), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    ckpt = out / CHECKPOINT
+    deadline = time.monotonic() + 120
+    while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    mid = load_checkpoint(ckpt)["trainer"]["step"]
+    assert 0 < mid < STEPS and mid % EVERY == 0
+    done = subprocess.run(_cli(out), env=_env(), capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    final = load_checkpoint(ckpt)
+    assert final["trainer"]["step"] == STEPS
+    assert final["extra"]["sampler"]["batch_index"] == STEPS
+    want = load_checkpoint(ref / CHECKPOINT)["trainer"]
+    for key, tensor in want["model"].items():
+        assert torch.equal(tensor, final["trainer"]["model"][key]), key
+    assert torch.equal(want["log_temperature"], final["trainer"]["log_temperature"])
+    model, cfg = load_policy(out)
+    assert cfg.update_steps == STEPS and not model.training
+
+
+def test_resume_with_a_different_config_is_refused(tmp_path: Path) -> None:
+    opts = {**OPTIONS, "update_steps": 2, "log_every": 1}
+    train(preset("toy", out=str(tmp_path), **opts), quiet=True, final_eval=False)
+    with pytest.raises(ConfigError, match="different config"):
+        train(preset("toy", out=str(tmp_path), **{**opts, "lr": 0.5}), quiet=True)
+
+
+def test_corrupt_checkpoint_is_a_checkpoint_error(tmp_path: Path) -> None:
+    bad = tmp_path / CHECKPOINT
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_checkpoint(bad)
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing.pt")
+    save_checkpoint(bad, {"step": 1}, note="x")
+    assert load_checkpoint(bad)["extra"] == {"note": "x"}
