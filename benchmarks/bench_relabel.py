@@ -207,7 +207,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, nargs="+", default=[1_000_000, 10_000_000])
     parser.add_argument("--python-steps", type=int, default=100_000)
-    parser.add_argument("--osrl-trajectories", type=int, default=5000)
+    parser.add_argument("--osrl-trajectories", type=int, default=10**9, help="cap (default: all)")
     parser.add_argument("--batch", type=int, default=2048)
     parser.add_argument("--k", type=int, default=10)
     parser.add_argument("--repeat", type=int, default=5)

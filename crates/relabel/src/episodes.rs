@@ -2,6 +2,7 @@
 
 use rayon::prelude::*;
 
+use crate::alloc::zeroed_f32;
 use crate::error::{check_finite, check_len, Error, Result};
 
 /// What to do with steps after the last terminal/timeout flag.
@@ -26,12 +27,25 @@ pub fn episode_offsets(
     if n == 0 {
         return Err(Error::Empty { field: "terminals" });
     }
-    let mut offsets = vec![0i64];
-    for (i, (&t, &o)) in terminals.iter().zip(timeouts).enumerate() {
-        if t || o {
-            offsets.push(i as i64 + 1);
-        }
-    }
+    // Flag positions per chunk in parallel, then concatenated in order.
+    const CHUNK: usize = 1 << 16;
+    let parts: Vec<Vec<i64>> = terminals
+        .par_chunks(CHUNK)
+        .zip(timeouts.par_chunks(CHUNK))
+        .enumerate()
+        .map(|(c, (te, to))| {
+            let base = (c * CHUNK) as i64 + 1;
+            te.iter()
+                .zip(to)
+                .enumerate()
+                .filter(|(_, (&t, &o))| t | o)
+                .map(|(i, _)| base + i as i64)
+                .collect()
+        })
+        .collect();
+    let mut offsets = Vec::with_capacity(1 + parts.iter().map(Vec::len).sum::<usize>());
+    offsets.push(0i64);
+    parts.iter().for_each(|p| offsets.extend_from_slice(p));
     let kept = *offsets.last().unwrap_or(&0) as usize;
     let n_tail = n - kept;
     if n_tail > 0 && tail == Tail::Error {
@@ -109,7 +123,7 @@ pub fn suffix_sum_into(values: &[f32], out: &mut [f32]) {
 pub fn returns_to_go(values: &[f32], offsets: &[i64]) -> Result<Vec<f32>> {
     validate_offsets(offsets, values.len())?;
     check_finite("values", values)?;
-    let mut out = vec![0.0f32; values.len()];
+    let mut out = zeroed_f32(values.len());
     split_mut(&mut out, offsets)
         .into_par_iter()
         .zip(offsets.par_windows(2))

@@ -81,16 +81,10 @@ pub fn find_non_finite(values: &[f32]) -> Option<usize> {
         .min()
 }
 
-/// Fail with the first non-finite index of `values`. The common all-finite case is a
-/// branch-free (vectorised) pass over the bit patterns; the index is searched only on failure.
+/// Fail with the first non-finite index of `values` (a parallel, vectorised scan).
 pub fn check_finite(field: &'static str, values: &[f32]) -> Result<()> {
-    const EXP: u32 = 0x7f80_0000;
-    let all_finite = values
-        .chunks(1024)
-        .all(|c| c.iter().fold(true, |ok, v| ok & (v.to_bits() & EXP != EXP)));
-    if all_finite {
-        return Ok(());
+    match find_non_finite(values) {
+        None => Ok(()),
+        Some(index) => Err(Error::NonFinite { field, index }),
     }
-    let index = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
-    Err(Error::NonFinite { field, index })
 }

@@ -8,6 +8,7 @@
 //! The core is plain Rust (no PyO3), so `cargo test` needs no Python; the `python`
 //! feature adds the thin bindings in `python.rs`.
 
+pub mod alloc;
 pub mod episodes;
 pub mod error;
 pub mod osrl_pf;

@@ -3,6 +3,7 @@
 
 use rayon::prelude::*;
 
+use crate::alloc::zeroed_f32;
 use crate::episodes::{split_mut, validate_offsets};
 use crate::error::{check_finite, check_len, Error, Result};
 
@@ -134,7 +135,9 @@ pub fn relabel_all(
     kappa: &[i64],
     mode: Mode,
 ) -> Result<Relabeled> {
-    relabel_impl(rewards, costs, q_r, q_c, m, offsets, kappa, mode, None)
+    relabel_impl(
+        rewards, costs, q_r, q_c, m, offsets, kappa, mode, None, false,
+    )
 }
 
 type Originals<'a> = Option<(&'a mut [f32], &'a mut [f32])>;
@@ -150,6 +153,7 @@ fn relabel_impl(
     kappa: &[i64],
     mode: Mode,
     originals: Originals<'_>,
+    costs_and_qc_checked: bool,
 ) -> Result<Relabeled> {
     let n = rewards.len();
     check_len("costs", n, costs.len())?;
@@ -171,11 +175,13 @@ fn relabel_impl(
         });
     }
     check_finite("rewards", rewards)?;
-    check_finite("costs", costs)?;
+    if !costs_and_qc_checked {
+        check_finite("costs", costs)?;
+        check_finite("q_c", q_c)?;
+    }
     check_finite("q_r", q_r)?;
-    check_finite("q_c", q_c)?;
-    let mut rtg = vec![0.0f32; n];
-    let mut ctg = vec![0.0f32; n];
+    let mut rtg = zeroed_f32(n);
+    let mut ctg = zeroed_f32(n);
     let run = |j: usize, o_r: &mut [f32], o_c: &mut [f32], p: Option<(&mut [f32], &mut [f32])>| {
         let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
         let row = kappa[j] as usize * n;
@@ -243,8 +249,9 @@ pub fn label_all(
     let n = rewards.len();
     check_len("costs", n, costs.len())?;
     validate_offsets(offsets, n)?;
-    check_finite("q_c", q_c)?;
     check_len("q_c (m * N)", m * n, q_c.len())?;
+    check_finite("q_c", q_c)?;
+    check_finite("costs", costs)?;
     let n_traj = offsets.len() - 1;
     // C_0 of each trajectory (sum in the same back-to-front f32 order as the suffix sums).
     let c0: Vec<f32> = offsets
@@ -256,7 +263,6 @@ pub fn label_all(
                 .fold(0.0f32, |a, &v| a + v)
         })
         .collect();
-    check_finite("costs", costs)?;
     let mut first = vec![0.0f32; m * n_traj];
     for k in 0..m {
         for j in 0..n_traj {
@@ -264,8 +270,8 @@ pub fn label_all(
         }
     }
     let kappa = select_kappa(&first, m, &c0)?;
-    let mut rtg = vec![0.0f32; n];
-    let mut ctg = vec![0.0f32; n];
+    let mut rtg = zeroed_f32(n);
+    let mut ctg = zeroed_f32(n);
     let relabeled = relabel_impl(
         rewards,
         costs,
@@ -276,6 +282,7 @@ pub fn label_all(
         &kappa,
         mode,
         Some((&mut rtg, &mut ctg)),
+        true,
     )?;
     Ok(Labeled {
         rtg,
