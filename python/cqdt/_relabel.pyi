@@ -60,16 +60,6 @@ def consistent_windows(
 def build_cdf(weights: F64) -> F64: ...
 def find_non_finite(values: F32, num_threads: int = 0) -> int | None: ...
 def validate_sampler(arrays: dict[str, Any]) -> None: ...
-def sample_windows(
-    arrays: dict[str, Any],
-    cdf: F64 | None,
-    k: int,
-    full_windows: bool,
-    seed: int,
-    batch_index: int,
-    batch_size: int,
-    num_threads: int = 0,
-) -> dict[str, Any]: ...
 def sample_windows_into(
     arrays: dict[str, Any],
     cdf: F64 | None,

@@ -108,33 +108,23 @@ class SequenceSampler:
         """Batch number `batch_index` (random access; does not move the position)."""
         if int(batch_size) < 1:
             raise InvalidDatasetError(f"batch_size: must be >= 1, got {batch_size}")
-        if out is not None:
-            if out["mask"].shape[0] != int(batch_size):
-                raise InvalidDatasetError(
-                    f"out: buffers hold {out['mask'].shape[0]} windows, asked for {batch_size}"
-                )
-            _relabel.sample_windows_into(
-                self._arrays,
-                self._cdf,
-                self.context_len,
-                self.window == "full",
-                self.seed,
-                int(batch_index),
-                out,
-                self.num_threads,
+        if out is None:
+            out = self.buffers(batch_size)
+        elif out["mask"].shape[0] != int(batch_size):
+            raise InvalidDatasetError(
+                f"out: buffers hold {out['mask'].shape[0]} windows, asked for {batch_size}"
             )
-            return out
-        result: dict[str, np.ndarray] = _relabel.sample_windows(
+        _relabel.sample_windows_into(
             self._arrays,
             self._cdf,
             self.context_len,
             self.window == "full",
             self.seed,
             int(batch_index),
-            int(batch_size),
+            out,
             self.num_threads,
         )
-        return result
+        return out
 
     def state_dict(self) -> dict[str, int]:
         """What a checkpoint needs to continue the same batch sequence."""

@@ -31,6 +31,26 @@ fn to_py(py: Python<'_>, err: Error) -> PyErr {
     }
 }
 
+/// Number of critic rows m, which `q_r` and `q_c` must share.
+fn critic_rows(
+    py: Python<'_>,
+    q_r: &PyReadonlyArray2<'_, f32>,
+    q_c: &PyReadonlyArray2<'_, f32>,
+) -> PyResult<usize> {
+    let (m, m_c) = (q_r.shape()[0], q_c.shape()[0]);
+    if m_c != m {
+        return Err(to_py(
+            py,
+            Error::Length {
+                field: "q_c (rows, one per kappa)",
+                expected: m,
+                got: m_c,
+            },
+        ));
+    }
+    Ok(m)
+}
+
 fn slice<'a, T: numpy::Element>(a: &'a PyReadonlyArray1<'_, T>, name: &str) -> PyResult<&'a [T]> {
     a.as_slice()
         .map_err(|_| PyValueError::new_err(format!("{name}: array must be C-contiguous")))
@@ -94,17 +114,7 @@ fn relabel_steps<'py>(
     Bound<'py, PyArray1<i64>>,
 )> {
     let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
-    let m = q_r.shape()[0];
-    if q_c.shape()[0] != m {
-        return Err(to_py(
-            py,
-            Error::Length {
-                field: "q_c (rows, one per kappa)",
-                expected: m,
-                got: q_c.shape()[0],
-            },
-        ));
-    }
+    let m = critic_rows(py, &q_r, &q_c)?;
     let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
     let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
     let (o, k) = (
@@ -148,17 +158,7 @@ fn label_trajectories<'py>(
     Bound<'py, PyArray1<i64>>,
 )> {
     let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
-    let m = q_r.shape()[0];
-    if q_c.shape()[0] != m {
-        return Err(to_py(
-            py,
-            Error::Length {
-                field: "q_c (rows, one per kappa)",
-                expected: m,
-                got: q_c.shape()[0],
-            },
-        ));
-    }
+    let m = critic_rows(py, &q_r, &q_c)?;
     let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
     let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
     let o = slice(&offsets, "offsets")?;
@@ -388,79 +388,6 @@ fn validate_sampler<'py>(py: Python<'py>, arrays: SamplerArrays<'py>) -> PyResul
         .map_err(|e| to_py(py, e))
 }
 
-#[pyfunction]
-#[pyo3(signature = (arrays, cdf, k, full_windows, seed, batch_index, batch_size, num_threads=0))]
-#[allow(clippy::too_many_arguments)]
-fn sample_windows<'py>(
-    py: Python<'py>,
-    arrays: SamplerArrays<'py>,
-    cdf: Option<PyReadonlyArray1<'py, f64>>,
-    k: usize,
-    full_windows: bool,
-    seed: u64,
-    batch_index: u64,
-    batch_size: usize,
-    num_threads: usize,
-) -> PyResult<Bound<'py, PyDict>> {
-    let (steps, table) = arrays.views()?;
-    let cdf_slice = match &cdf {
-        Some(c) => Some(slice(c, "cdf")?),
-        None => None,
-    };
-    windows::check_k(k).map_err(|e| to_py(py, e))?;
-    let (b, s, a) = (batch_size, steps.obs_dim, steps.act_dim);
-    let mut states = vec![0.0f32; b * k * s];
-    let mut actions = vec![0.0f32; b * k * a];
-    let mut rtg = vec![0.0f32; b * k];
-    let mut ctg = vec![0.0f32; b * k];
-    let mut rewards = vec![0.0f32; b * k];
-    let mut costs = vec![0.0f32; b * k];
-    let mut timesteps = vec![0i64; b * k];
-    let mut mask = vec![0.0f32; b * k];
-    let mut episode_cost = vec![0.0f32; b];
-    let mode = if full_windows {
-        WindowMode::Full
-    } else {
-        WindowMode::Osrl
-    };
-    py.detach(|| {
-        install(num_threads, || {
-            sampler::sample_batch(
-                &steps,
-                &table,
-                cdf_slice,
-                k,
-                mode,
-                seed,
-                batch_index,
-                Batch {
-                    states: &mut states,
-                    actions: &mut actions,
-                    rtg: &mut rtg,
-                    ctg: &mut ctg,
-                    rewards: &mut rewards,
-                    costs: &mut costs,
-                    timesteps: &mut timesteps,
-                    mask: &mut mask,
-                    episode_cost: &mut episode_cost,
-                },
-            )
-        })
-    })
-    .map_err(|e| to_py(py, e))?;
-    let out = PyDict::new(py);
-    out.set_item("states", states.into_pyarray(py).reshape([b, k, s])?)?;
-    out.set_item("actions", actions.into_pyarray(py).reshape([b, k, a])?)?;
-    out.set_item("returns_to_go", rtg.into_pyarray(py).reshape([b, k])?)?;
-    out.set_item("costs_to_go", ctg.into_pyarray(py).reshape([b, k])?)?;
-    out.set_item("rewards", rewards.into_pyarray(py).reshape([b, k])?)?;
-    out.set_item("costs", costs.into_pyarray(py).reshape([b, k])?)?;
-    out.set_item("timesteps", timesteps.into_pyarray(py).reshape([b, k])?)?;
-    out.set_item("mask", mask.into_pyarray(py).reshape([b, k])?)?;
-    out.set_item("episode_cost", episode_cost.into_pyarray(py))?;
-    Ok(out)
-}
-
 /// Borrow `out[key]` writable and check its shape.
 fn out_array<'py, T: numpy::Element>(
     out: &Bound<'py, PyDict>,
@@ -482,8 +409,7 @@ fn out_array<'py, T: numpy::Element>(
     Ok(arr)
 }
 
-/// Like `sample_windows`, but fills the caller's preallocated buffers in place (no
-/// allocation or page faults per batch).
+/// Fill the caller's batch buffers (see `SequenceSampler.buffers`) in place, in parallel.
 #[pyfunction]
 #[pyo3(signature = (arrays, cdf, k, full_windows, seed, batch_index, out, num_threads=0))]
 #[allow(clippy::too_many_arguments)]
@@ -556,7 +482,6 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
     m.add_function(wrap_pyfunction!(validate_sampler, m)?)?;
-    m.add_function(wrap_pyfunction!(sample_windows, m)?)?;
     m.add_function(wrap_pyfunction!(sample_windows_into, m)?)?;
     Ok(())
 }

@@ -8,17 +8,10 @@ from typing import Any
 
 import numpy as np
 
+from cqdt.data.dsrl import DSRL_KEYS
 from cqdt.errors import InvalidDatasetError
 
-TRANSITION_KEYS = (
-    "observations",
-    "next_observations",
-    "actions",
-    "rewards",
-    "costs",
-    "terminals",
-    "timeouts",
-)
+TRANSITION_KEYS = DSRL_KEYS
 _MATRIX_KEYS = ("observations", "next_observations", "actions")
 _FLAG_KEYS = ("terminals", "timeouts")
 

@@ -22,7 +22,7 @@ from typing import Any, Literal
 import numpy as np
 
 from cqdt.config import field, to_dict
-from cqdt.data.dsrl import load_dsrl, save_dsrl
+from cqdt.data.dsrl import DSRL_KEYS, load_dsrl, save_dsrl
 from cqdt.data.filters import shape_like_dsrl
 from cqdt.data.tasks import TaskSpec, get_task, make_env
 from cqdt.data.trajectories import Dataset, concatenate
@@ -72,13 +72,7 @@ class _Episode:
         self.rows: dict[str, list[Any]] = {
             k: []
             for k in (
-                "observations",
-                "next_observations",
-                "actions",
-                "rewards",
-                "costs",
-                "terminals",
-                "timeouts",
+                *DSRL_KEYS,
                 "raw",
                 "logp",
             )
@@ -126,16 +120,7 @@ class _Episode:
 
 
 def _dsrl_part(episodes: list[dict[str, np.ndarray]]) -> Dataset:
-    keys = (
-        "observations",
-        "next_observations",
-        "actions",
-        "rewards",
-        "costs",
-        "terminals",
-        "timeouts",
-    )
-    return concatenate([{k: e[k] for k in keys} for e in episodes])
+    return concatenate([{k: e[k] for k in DSRL_KEYS} for e in episodes])
 
 
 class _Run:
