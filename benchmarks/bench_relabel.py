@@ -94,7 +94,7 @@ def python_pipeline(d: dict[str, np.ndarray], q_r: np.ndarray, q_c: np.ndarray, 
 
 
 def rust_split_relabel(d: dict[str, np.ndarray], q_r: np.ndarray, q_c: np.ndarray) -> None:
-    """The core of `relabel_dataset`: offsets, then one fused pass (RTG, CTG, κ, Alg. 2)."""
+    """The core of `relabel_dataset`: offsets, then RTG, CTG, κ selection and Algorithm 2."""
     off, _ = _relabel.episode_offsets(d["terminals"], d["timeouts"], False)
     _relabel.label_trajectories(d["rewards"], d["costs"], q_r, q_c, off, "joint")
 
@@ -141,7 +141,7 @@ def bench(n_steps: int, args: argparse.Namespace) -> dict[str, Any]:
     m = min(args.python_steps, n)
     t_py_slice = best_time(lambda: python_pipeline(d, q_r, q_c, m), 1)
     t_py = t_py_slice * n / m
-    # Bytes the fused path moves: 2 flag arrays + rewards, costs, q_r, q_c read (the offsets
+    # Bytes the path must move at least: 2 flag arrays + rewards, costs, q_r, q_c read (offsets
     # pass reads the flags, the label pass the four value arrays) + 4 label arrays written.
     nbytes = n * (2 + 4 * 4 + 4 * 4)
     src = np.ones(nbytes, np.uint8)

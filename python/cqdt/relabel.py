@@ -235,7 +235,7 @@ def relabel_dataset(
             raise InvalidDatasetError(
                 f"q_c: expected {qr.shape[0]} rows (one per kappa, like q_r), got {qc.shape[0]}"
             )
-        # One fused Rust pass: suffix sums, κ selection (Alg. 1 l. 8), Algorithm 2.
+        # One Rust call: suffix sums, κ selection (Alg. 1 l. 8), Algorithm 2.
         rtg0, ctg0, kappa, rtg1, ctg1, changed = _relabel.label_trajectories(
             rewards, costs, qr, qc, offsets, mode, nt
         )

@@ -4,7 +4,7 @@
 //! faults; at 10M steps that is ~10k faults per label array and dominates the relabel pass.
 //! Advising the kernel before the first touch lets it fault 2 MiB pages instead.
 
-const HUGE_THRESHOLD: usize = 4 << 20;
+const HUGE_THRESHOLD: usize = 2 << 20;
 
 /// A zero-filled `Vec<f32>` of length `n`, huge-page advised when large.
 pub fn zeroed_f32(n: usize) -> Vec<f32> {

@@ -47,25 +47,6 @@ pub fn relabel_trajectory(
     out_r: &mut [f32],
     out_c: &mut [f32],
 ) -> usize {
-    relabel_fused::<false>(r, c, qr, qc, mode, out_r, out_c, &mut [], &mut [])
-}
-
-/// [`relabel_trajectory`] that, with `ORIG`, also writes the plain suffix sums into
-/// `orig_r`/`orig_c` in the same pass: the four recurrences are independent, so the CPU
-/// overlaps them and the originals come almost for free.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub fn relabel_fused<const ORIG: bool>(
-    r: &[f32],
-    c: &[f32],
-    qr: &[f32],
-    qc: &[f32],
-    mode: Mode,
-    out_r: &mut [f32],
-    out_c: &mut [f32],
-    orig_r: &mut [f32],
-    orig_c: &mut [f32],
-) -> usize {
     let t_len = r.len();
     if t_len == 0 {
         return 0;
@@ -76,19 +57,8 @@ pub fn relabel_fused<const ORIG: bool>(
     let (mut next_r, mut next_c) = (r[t_len - 1], c[t_len - 1]);
     out_r[t_len - 1] = next_r;
     out_c[t_len - 1] = next_c;
-    let (mut plain_r_acc, mut plain_c_acc) = (next_r, next_c);
-    if ORIG {
-        orig_r[t_len - 1] = next_r;
-        orig_c[t_len - 1] = next_c;
-    }
     let mut changed = 0usize;
     for i in (0..t_len - 1).rev() {
-        if ORIG {
-            plain_r_acc += r[i];
-            plain_c_acc += c[i];
-            orig_r[i] = plain_r_acc;
-            orig_c[i] = plain_c_acc;
-        }
         // i = t − 1; the critic values are those at s_t, t = i + 1.
         let (vr, vc) = (qr[i + 1], qc[i + 1]);
         let (plain_r, plain_c) = (r[i] + next_r, c[i] + next_c);
@@ -135,12 +105,8 @@ pub fn relabel_all(
     kappa: &[i64],
     mode: Mode,
 ) -> Result<Relabeled> {
-    relabel_impl(
-        rewards, costs, q_r, q_c, m, offsets, kappa, mode, None, false,
-    )
+    relabel_impl(rewards, costs, q_r, q_c, m, offsets, kappa, mode, true)
 }
-
-type Originals<'a> = Option<(&'a mut [f32], &'a mut [f32])>;
 
 #[allow(clippy::too_many_arguments)]
 fn relabel_impl(
@@ -152,8 +118,7 @@ fn relabel_impl(
     offsets: &[i64],
     kappa: &[i64],
     mode: Mode,
-    originals: Originals<'_>,
-    costs_and_qc_checked: bool,
+    check_costs_and_qc: bool,
 ) -> Result<Relabeled> {
     let n = rewards.len();
     check_len("costs", n, costs.len())?;
@@ -175,54 +140,31 @@ fn relabel_impl(
         });
     }
     check_finite("rewards", rewards)?;
-    if !costs_and_qc_checked {
+    if check_costs_and_qc {
         check_finite("costs", costs)?;
         check_finite("q_c", q_c)?;
     }
     check_finite("q_r", q_r)?;
     let mut rtg = zeroed_f32(n);
     let mut ctg = zeroed_f32(n);
-    let run = |j: usize, o_r: &mut [f32], o_c: &mut [f32], p: Option<(&mut [f32], &mut [f32])>| {
-        let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
-        let row = kappa[j] as usize * n;
-        let args = (
-            &rewards[a..b],
-            &costs[a..b],
-            &q_r[row + a..row + b],
-            &q_c[row + a..row + b],
-        );
-        (match p {
-            Some((p_r, p_c)) => {
-                relabel_fused::<true>(args.0, args.1, args.2, args.3, mode, o_r, o_c, p_r, p_c)
-            }
-            None => relabel_fused::<false>(
-                args.0,
-                args.1,
-                args.2,
-                args.3,
+    let changed: Vec<i64> = split_mut(&mut rtg, offsets)
+        .into_par_iter()
+        .zip(split_mut(&mut ctg, offsets))
+        .enumerate()
+        .map(|(j, (o_r, o_c))| {
+            let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
+            let row = kappa[j] as usize * n;
+            relabel_trajectory(
+                &rewards[a..b],
+                &costs[a..b],
+                &q_r[row + a..row + b],
+                &q_c[row + a..row + b],
                 mode,
                 o_r,
                 o_c,
-                &mut [],
-                &mut [],
-            ),
-        }) as i64
-    };
-    let outs = split_mut(&mut rtg, offsets)
-        .into_par_iter()
-        .zip(split_mut(&mut ctg, offsets))
-        .enumerate();
-    let changed: Vec<i64> = match originals {
-        Some((p_r, p_c)) => outs
-            .zip(
-                split_mut(p_r, offsets)
-                    .into_par_iter()
-                    .zip(split_mut(p_c, offsets)),
-            )
-            .map(|((j, (o_r, o_c)), (p_r, p_c))| run(j, o_r, o_c, Some((p_r, p_c))))
-            .collect(),
-        None => outs.map(|(j, (o_r, o_c))| run(j, o_r, o_c, None)).collect(),
-    };
+            ) as i64
+        })
+        .collect();
     Ok(Relabeled { rtg, ctg, changed })
 }
 
@@ -236,7 +178,9 @@ pub struct Labeled {
     pub relabeled: Relabeled,
 }
 
-/// κ selection + relabeling + original suffix sums in one parallel pass per trajectory.
+/// Original suffix sums, κ selection and relabeling: everything after the critics.
+/// (A single fused loop over all four recurrences measured 3× slower than these passes:
+/// the compiler then branches instead of selecting, and the branch is unpredictable.)
 pub fn label_all(
     rewards: &[f32],
     costs: &[f32],
@@ -251,18 +195,10 @@ pub fn label_all(
     validate_offsets(offsets, n)?;
     check_len("q_c (m * N)", m * n, q_c.len())?;
     check_finite("q_c", q_c)?;
-    check_finite("costs", costs)?;
     let n_traj = offsets.len() - 1;
-    // C_0 of each trajectory (sum in the same back-to-front f32 order as the suffix sums).
-    let c0: Vec<f32> = offsets
-        .par_windows(2)
-        .map(|w| {
-            costs[w[0] as usize..w[1] as usize]
-                .iter()
-                .rev()
-                .fold(0.0f32, |a, &v| a + v)
-        })
-        .collect();
+    let rtg = crate::episodes::returns_to_go(rewards, offsets)?;
+    let ctg = crate::episodes::returns_to_go(costs, offsets)?;
+    let c0: Vec<f32> = offsets[..n_traj].iter().map(|&o| ctg[o as usize]).collect();
     let mut first = vec![0.0f32; m * n_traj];
     for k in 0..m {
         for j in 0..n_traj {
@@ -270,20 +206,7 @@ pub fn label_all(
         }
     }
     let kappa = select_kappa(&first, m, &c0)?;
-    let mut rtg = zeroed_f32(n);
-    let mut ctg = zeroed_f32(n);
-    let relabeled = relabel_impl(
-        rewards,
-        costs,
-        q_r,
-        q_c,
-        m,
-        offsets,
-        &kappa,
-        mode,
-        Some((&mut rtg, &mut ctg)),
-        true,
-    )?;
+    let relabeled = relabel_impl(rewards, costs, q_r, q_c, m, offsets, &kappa, mode, false)?;
     Ok(Labeled {
         rtg,
         ctg,
