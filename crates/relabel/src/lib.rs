@@ -6,7 +6,7 @@
 //! * [`windows`]: Algorithm 5 consistent K-windows; [`sampler`]: parallel batch gather.
 //!
 //! The core is plain Rust (no PyO3), so `cargo test` needs no Python; the `python`
-//! feature adds the thin bindings in `python.rs`.
+//! feature adds the thin bindings in `python/`.
 
 pub mod alloc;
 pub mod episodes;
