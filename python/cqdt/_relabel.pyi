@@ -1,4 +1,4 @@
-"""Typed stubs of the Rust extension `cqdt._relabel` (see crates/relabel/src/python.rs)."""
+"""Typed stubs of the Rust extension `cqdt._relabel` (see crates/relabel/src/python/)."""
 
 from typing import Any
 
