@@ -1,0 +1,59 @@
+"""Which critic-unit conversion relabels better on a pybullet task (the shipped CarCircle).
+
+Trains CPQ (cpu-small preset, OSRL penalty, 6000 updates, κ = 10/20/40) on the packaged
+dataset, then relabels with `units="literal"` and `units="horizon"` and prints, as JSON, how
+many steps each relabels, the mean Q_c(s_0, a_0) against the true C_0, and the mean RTG gain
+and CTG drop on trajectories that are safe at their chosen κ.
+
+    python benchmarks/units_carcircle.py [--out DIR]
+"""
+
+import argparse
+import dataclasses
+import json
+import time
+
+import numpy as np
+import torch
+
+import cqdt
+from cqdt.critics import CPQConfig, CriticBank, train_cpq
+from cqdt.data.dsrl import load_dsrl, shipped_dataset
+
+parser = argparse.ArgumentParser(description="critic units on CarCircle")
+parser.add_argument("--out", default="runs/units_carcircle", help="CPQ run folder")
+args = parser.parse_args()
+
+torch.set_num_threads(1)
+data = load_dsrl(shipped_dataset())
+t0 = time.time()
+cfg = dataclasses.replace(CPQConfig.preset("cpu-small"), penalty="osrl", update_steps=6000)
+run = train_cpq(
+    data, (10.0, 20.0, 40.0), cfg, args.out + "/cpq", episode_len=300, seed=0, quiet=True
+)
+out = {"train_s": time.time() - t0, "update_steps": cfg.update_steps}
+bank = CriticBank.load(run)
+off = cqdt.episode_offsets(data["terminals"], data["timeouts"])
+ctg = cqdt.returns_to_go(data["costs"], off)
+rtg = cqdt.returns_to_go(data["rewards"], off)
+for units in ("literal", "horizon"):
+    q_r, q_c = bank.evaluate(data, units=units)
+    rel = cqdt.relabel_dataset(data, q_r, q_c, pf_method="none")
+    r_idx = np.flatnonzero(rel.kind == 1)
+    # Relabeled CTG vs the true CTG of the same steps, on trajectories safe at their chosen κ.
+    kap = np.array(bank.kappas)[rel.kappa_index[r_idx]]
+    safe = ctg[off[:-1]] <= kap
+    lab_c = np.concatenate([rel.labels(j)[1] for j in r_idx[safe]])
+    true_c = np.concatenate([ctg[off[s] : off[s + 1]] for s in rel.source[r_idx[safe]]])
+    lab_r = np.concatenate([rel.labels(j)[0] for j in r_idx[safe]])
+    true_r = np.concatenate([rtg[off[s] : off[s + 1]] for s in rel.source[r_idx[safe]]])
+    out[units] = {
+        "relabeled_steps": rel.stats["relabeled_steps"],
+        "relabeled_trajectories": rel.stats["relabeled_trajectories"],
+        "kappa_histogram": rel.stats["kappa_histogram"],
+        "q_c_first_mean": float(q_c[:, off[:-1]].mean()),
+        "true_c0_mean": float(ctg[off[:-1]].mean()),
+        "safe_traj_mean_rtg_gain": float((lab_r - true_r).mean()),
+        "safe_traj_mean_ctg_drop": float((true_c - lab_c).mean()),
+    }
+print(json.dumps(out, indent=2))
