@@ -12,16 +12,6 @@ Bool = npt.NDArray[np.bool_]
 
 def episode_offsets(terminals: Bool, timeouts: Bool, drop_tail: bool) -> tuple[I64, int]: ...
 def returns_to_go(values: F32, offsets: I64, num_threads: int = 0) -> F32: ...
-def relabel_steps(
-    rewards: F32,
-    costs: F32,
-    q_r: F32,
-    q_c: F32,
-    offsets: I64,
-    kappa_index: I64,
-    mode: str,
-    num_threads: int = 0,
-) -> tuple[F32, F32, I64]: ...
 def label_trajectories(
     rewards: F32,
     costs: F32,

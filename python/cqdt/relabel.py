@@ -99,8 +99,8 @@ def joint_relabel(
     qc = vector("q_c", q_c, np.float32, n)[None, :]
     o = vector("offsets", offsets, np.int64)
     mode = "separate" if separate else ("reward_only" if reward_only else "joint")
-    kappa = np.zeros(max(0, o.shape[0] - 1), dtype=np.int64)
-    rtg, ctg, _ = _relabel.relabel_steps(r, c, qr, qc, o, kappa, mode, threads(num_threads))
+    # One critic row: κ selection is trivial, the original suffix sums are discarded.
+    _, _, _, rtg, ctg, _ = _relabel.label_trajectories(r, c, qr, qc, o, mode, threads(num_threads))
     return rtg, ctg
 
 

@@ -102,46 +102,6 @@ fn returns_to_go<'py>(
     Ok(out.into_pyarray(py))
 }
 
-#[pyfunction]
-#[pyo3(signature = (rewards, costs, q_r, q_c, offsets, kappa_index, mode, num_threads=0))]
-#[allow(clippy::too_many_arguments, clippy::type_complexity)]
-fn relabel_steps<'py>(
-    py: Python<'py>,
-    rewards: PyReadonlyArray1<'py, f32>,
-    costs: PyReadonlyArray1<'py, f32>,
-    q_r: PyReadonlyArray2<'py, f32>,
-    q_c: PyReadonlyArray2<'py, f32>,
-    offsets: PyReadonlyArray1<'py, i64>,
-    kappa_index: PyReadonlyArray1<'py, i64>,
-    mode: &str,
-    num_threads: usize,
-) -> PyResult<(
-    Bound<'py, PyArray1<f32>>,
-    Bound<'py, PyArray1<f32>>,
-    Bound<'py, PyArray1<i64>>,
-)> {
-    let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
-    let m = critic_rows(py, &q_r, &q_c)?;
-    let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
-    let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
-    let (o, k) = (
-        slice(&offsets, "offsets")?,
-        slice(&kappa_index, "kappa_index")?,
-    );
-    let out = py
-        .detach(|| {
-            install(num_threads, || {
-                relabel::relabel_all(r, c, qr, qc, m, o, k, mode)
-            })
-        })
-        .map_err(|e| to_py(py, e))?;
-    Ok((
-        out.rtg.into_pyarray(py),
-        out.ctg.into_pyarray(py),
-        out.changed.into_pyarray(py),
-    ))
-}
-
 type F32Array<'py> = Bound<'py, PyArray1<f32>>;
 
 #[pyfunction]
@@ -342,7 +302,6 @@ fn find_non_finite<'py>(
 fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(returns_to_go, m)?)?;
-    m.add_function(wrap_pyfunction!(relabel_steps, m)?)?;
     m.add_function(wrap_pyfunction!(select_kappa, m)?)?;
     m.add_function(wrap_pyfunction!(label_trajectories, m)?)?;
     m.add_function(wrap_pyfunction!(pareto_frontier, m)?)?;
