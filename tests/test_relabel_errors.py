@@ -129,3 +129,14 @@ def test_bad_options():
         cqdt.relabel_dataset({k: v for k, v in d.items() if k != "timeouts"}, mode="none")
     with pytest.raises(E, match="num_threads"):
         cqdt.returns_to_go([1.0], [0, 1], num_threads=0)
+
+
+def test_joint_relabel_names_the_non_finite_array():
+    ok = np.ones(4, np.float32)
+    for name in ("rewards", "costs", "q_r", "q_c"):
+        args = {"rewards": ok, "costs": ok, "q_r": ok, "q_c": ok}
+        bad = ok.copy()
+        bad[2] = np.nan
+        args[name] = bad
+        with pytest.raises(E, match=rf"{name}: non-finite.*index 2"):
+            cqdt.joint_relabel(args["rewards"], args["costs"], args["q_r"], args["q_c"], [0, 4])

@@ -194,6 +194,8 @@ pub fn label_all(
     check_len("costs", n, costs.len())?;
     validate_offsets(offsets, n)?;
     check_len("q_c (m * N)", m * n, q_c.len())?;
+    check_finite("rewards", rewards)?;
+    check_finite("costs", costs)?;
     check_finite("q_c", q_c)?;
     let n_traj = offsets.len() - 1;
     let rtg = crate::episodes::returns_to_go(rewards, offsets)?;

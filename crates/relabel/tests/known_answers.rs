@@ -156,3 +156,23 @@ fn polyfit_recovers_a_quadratic() {
     assert_eq!(line.len(), 2);
     assert!((line[0] - 2.0).abs() < 1e-9 && (line[1] - 1.0).abs() < 1e-9);
 }
+
+#[test]
+fn label_all_names_non_finite_inputs_with_one_critic_row() {
+    use cqdt_relabel::relabel::label_all;
+    let r = [1.0, 2.0, 3.0, 4.0];
+    let c = [0.0, 1.0, 0.0, 1.0];
+    let off = [0i64, 2, 4];
+    for (field, idx) in [("rewards", 0usize), ("costs", 3), ("q_r", 1), ("q_c", 2)] {
+        let (mut rr, mut cc, mut qr, mut qc) = (r, c, [0.0f32; 4], [0.0f32; 4]);
+        let target = match field {
+            "rewards" => &mut rr,
+            "costs" => &mut cc,
+            "q_r" => &mut qr,
+            _ => &mut qc,
+        };
+        target[idx] = f32::NAN;
+        let err = label_all(&rr, &cc, &qr, &qc, 1, &off, Mode::Joint).unwrap_err();
+        assert_eq!(err, Error::NonFinite { field, index: idx });
+    }
+}
