@@ -123,12 +123,17 @@ pub fn suffix_sum_into(values: &[f32], out: &mut [f32]) {
 pub fn returns_to_go(values: &[f32], offsets: &[i64]) -> Result<Vec<f32>> {
     validate_offsets(offsets, values.len())?;
     check_finite("values", values)?;
+    Ok(suffix_sums(values, offsets))
+}
+
+/// [`returns_to_go`] without the checks, for callers that validated `offsets` and `values`.
+pub(crate) fn suffix_sums(values: &[f32], offsets: &[i64]) -> Vec<f32> {
     let mut out = zeroed_f32(values.len());
     split_mut(&mut out, offsets)
         .into_par_iter()
         .zip(offsets.par_windows(2))
         .for_each(|(o, w)| suffix_sum_into(&values[w[0] as usize..w[1] as usize], o));
-    Ok(out)
+    out
 }
 
 /// Trajectory lengths from offsets.

@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use crate::alloc::zeroed_f32;
-use crate::episodes::{split_mut, validate_offsets};
+use crate::episodes::{split_mut, suffix_sums, validate_offsets};
 use crate::error::{check_finite, check_len, Error, Result};
 
 /// How the critic values may replace the returns of the trajectory.
@@ -105,21 +105,29 @@ pub fn relabel_all(
     kappa: &[i64],
     mode: Mode,
 ) -> Result<Relabeled> {
-    relabel_impl(rewards, costs, q_r, q_c, m, offsets, kappa, mode, true)
+    check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
+    let n_traj = offsets.len() - 1;
+    check_len("kappa index (one per trajectory)", n_traj, kappa.len())?;
+    if let Some(j) = kappa.iter().position(|&k| k < 0 || k as usize >= m) {
+        return Err(Error::InvalidOption {
+            name: "kappa index",
+            reason: format!("trajectory {j}: index {} outside 0..{m}", kappa[j]),
+        });
+    }
+    Ok(relabel_checked(
+        rewards, costs, q_r, q_c, offsets, kappa, mode,
+    ))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn relabel_impl(
+/// Shapes, offsets and finiteness of everything the relabel passes read, checked once.
+fn check_inputs(
     rewards: &[f32],
     costs: &[f32],
     q_r: &[f32],
     q_c: &[f32],
     m: usize,
     offsets: &[i64],
-    kappa: &[i64],
-    mode: Mode,
-    check_costs_and_qc: bool,
-) -> Result<Relabeled> {
+) -> Result<()> {
     let n = rewards.len();
     check_len("costs", n, costs.len())?;
     validate_offsets(offsets, n)?;
@@ -131,20 +139,29 @@ fn relabel_impl(
     }
     check_len("q_r (m * N)", m * n, q_r.len())?;
     check_len("q_c (m * N)", m * n, q_c.len())?;
-    let n_traj = offsets.len() - 1;
-    check_len("kappa index (one per trajectory)", n_traj, kappa.len())?;
-    if let Some(j) = kappa.iter().position(|&k| k < 0 || k as usize >= m) {
-        return Err(Error::InvalidOption {
-            name: "kappa index",
-            reason: format!("trajectory {j}: index {} outside 0..{m}", kappa[j]),
-        });
+    for (name, values) in [
+        ("rewards", rewards),
+        ("costs", costs),
+        ("q_c", q_c),
+        ("q_r", q_r),
+    ] {
+        check_finite(name, values)?;
     }
-    check_finite("rewards", rewards)?;
-    if check_costs_and_qc {
-        check_finite("costs", costs)?;
-        check_finite("q_c", q_c)?;
-    }
-    check_finite("q_r", q_r)?;
+    Ok(())
+}
+
+/// Algorithm 2 over every trajectory; inputs already passed [`check_inputs`] and `kappa`
+/// indexes valid rows.
+fn relabel_checked(
+    rewards: &[f32],
+    costs: &[f32],
+    q_r: &[f32],
+    q_c: &[f32],
+    offsets: &[i64],
+    kappa: &[i64],
+    mode: Mode,
+) -> Relabeled {
+    let n = rewards.len();
     let mut rtg = zeroed_f32(n);
     let mut ctg = zeroed_f32(n);
     let changed: Vec<i64> = split_mut(&mut rtg, offsets)
@@ -165,7 +182,7 @@ fn relabel_impl(
             ) as i64
         })
         .collect();
-    Ok(Relabeled { rtg, ctg, changed })
+    Relabeled { rtg, ctg, changed }
 }
 
 /// Everything Algorithm 1 needs per step after the critics: original labels, the κ chosen
@@ -190,16 +207,11 @@ pub fn label_all(
     offsets: &[i64],
     mode: Mode,
 ) -> Result<Labeled> {
+    check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
     let n = rewards.len();
-    check_len("costs", n, costs.len())?;
-    validate_offsets(offsets, n)?;
-    check_len("q_c (m * N)", m * n, q_c.len())?;
-    check_finite("rewards", rewards)?;
-    check_finite("costs", costs)?;
-    check_finite("q_c", q_c)?;
     let n_traj = offsets.len() - 1;
-    let rtg = crate::episodes::returns_to_go(rewards, offsets)?;
-    let ctg = crate::episodes::returns_to_go(costs, offsets)?;
+    let rtg = suffix_sums(rewards, offsets);
+    let ctg = suffix_sums(costs, offsets);
     let c0: Vec<f32> = offsets[..n_traj].iter().map(|&o| ctg[o as usize]).collect();
     let mut first = vec![0.0f32; m * n_traj];
     for k in 0..m {
@@ -208,7 +220,7 @@ pub fn label_all(
         }
     }
     let kappa = select_kappa(&first, m, &c0)?;
-    let relabeled = relabel_impl(rewards, costs, q_r, q_c, m, offsets, &kappa, mode, false)?;
+    let relabeled = relabel_checked(rewards, costs, q_r, q_c, offsets, &kappa, mode);
     Ok(Labeled {
         rtg,
         ctg,
