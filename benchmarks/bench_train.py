@@ -161,41 +161,57 @@ def _timed(fn: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - t0
 
 
-def bench_osrl(data, offsets, batch: int, steps: int) -> dict[str, float]:  # type: ignore[no-untyped-def]
+def osrl_stepper(data, offsets, batch: int):  # type: ignore[no-untyped-def]
+    """A closure doing one OSRL-pattern update; returns (data seconds, model seconds)."""
     torch.manual_seed(0)
     model = OsrlCDT(8, 2, 300)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
     log_t = torch.tensor(math.log(0.1), requires_grad=True)
     t_opt = torch.optim.Adam([log_t], lr=1e-4)
     it = iter(DataLoader(OsrlWindows(data, offsets), batch_size=batch, num_workers=0))
-    dt = mt = 0.0
-    for i in range(steps + 1):
+
+    def step() -> tuple[float, float]:
         b, d = _timed(lambda: [x.float() if x.dtype == torch.float64 else x for x in next(it)])
-        _, m = _timed(lambda b=b: osrl_step(model, opt, log_t, t_opt, b))
-        if i:  # first step warms up allocators
-            dt, mt = dt + d, mt + m
-    return {"data_s": dt / steps, "model_s": mt / steps, "steps_per_s": steps / (dt + mt)}
+        _, m = _timed(lambda: osrl_step(model, opt, log_t, t_opt, b))
+        return d, m
+
+    return step, {}
 
 
-def bench_cqdt(relabeled, batch: int, steps: int, compile_: bool) -> dict[str, float]:  # type: ignore[no-untyped-def]
+def cqdt_stepper(relabeled, batch: int, compile_: bool):  # type: ignore[no-untyped-def]
+    """A closure doing one cqdt update; returns (data seconds, model seconds)."""
     torch.manual_seed(0)
     cfg = preset("paper", batch_size=batch, compile=compile_)
     trainer = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
     sampler = cqdt.SequenceSampler(relabeled, K, seed=0, weights="cost_linear", window="osrl")
-    warm = 3 if compile_ else 1
-    dt = mt = 0.0
-    for i in range(steps + warm):
+
+    def step() -> tuple[float, float]:
         b, d = _timed(lambda: batch_to_tensors(sampler.sample(batch), torch.device("cpu")))
-        _, m = _timed(lambda b=b: float(trainer.step(b)["train/loss"]))
-        if i >= warm:
-            dt, mt = dt + d, mt + m
-    return {
-        "data_s": dt / steps,
-        "model_s": mt / steps,
-        "steps_per_s": steps / (dt + mt),
-        "bf16": trainer.bf16,
-        "compiled": compile_,
-    }
+        _, m = _timed(lambda: float(trainer.step(b)["train/loss"]))
+        return d, m
+
+    return step, {"bf16": trainer.bf16, "compiled": compile_}
+
+
+def bench_interleaved(steppers: dict[str, Any], steps: int, warmup: int) -> dict[str, Any]:
+    """Warm each stepper up, then alternate single steps between them and keep medians.
+
+    Alternating step by step means a slow spell of this shared machine hits every
+    configuration alike; medians drop the odd stall.
+    """
+    times: dict[str, list[tuple[float, float]]] = {name: [] for name in steppers}
+    for step, _ in steppers.values():
+        for _ in range(warmup):
+            step()
+    for _ in range(steps):
+        for name, (step, _) in steppers.items():
+            times[name].append(step())
+    out: dict[str, Any] = {}
+    for name, (_, info) in steppers.items():
+        d = float(np.median([t[0] for t in times[name]]))
+        m = float(np.median([t[1] for t in times[name]]))
+        out[name] = {"data_s": d, "model_s": m, "steps_per_s": 1.0 / (d + m), **info}
+    return out
 
 
 def loss_curve(relabeled, steps: int, batch: int, compile_: bool) -> dict[str, Any]:  # type: ignore[no-untyped-def]
@@ -253,7 +269,9 @@ def bench_eval(episodes: int) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=5, help="timed updates per configuration")
+    ap.add_argument(
+        "--steps", type=int, default=5, help="timed updates per configuration (median kept)"
+    )
     ap.add_argument("--batches", type=int, nargs="+", default=[256, 2048])
     ap.add_argument("--compile", action="store_true", help="also time torch.compile")
     ap.add_argument("--curve-steps", type=int, default=300)
@@ -272,14 +290,16 @@ def main() -> None:
     }
     for b in args.batches:
         steps = args.steps if b <= 512 else max(2, args.steps // 3)
-        row = {
-            "osrl": bench_osrl(data, offsets, b, steps),
-            "cqdt_eager": bench_cqdt(relabeled, b, steps, False),
+        steppers = {
+            "osrl": osrl_stepper(data, offsets, b),
+            "cqdt_eager": cqdt_stepper(relabeled, b, False),
         }
         if args.compile:
-            row["cqdt_compiled"] = bench_cqdt(relabeled, b, steps, True)
+            steppers["cqdt_compiled"] = cqdt_stepper(relabeled, b, True)
+        row = bench_interleaved(steppers, steps, warmup=3 if args.compile else 1)
         best = max(v["steps_per_s"] for k, v in row.items() if k != "osrl")
         row["speedup_vs_osrl"] = best / row["osrl"]["steps_per_s"]
+        row["steps_timed"] = steps
         res[f"batch_{b}"] = row
     if args.curve_steps:
         res["loss_curve"] = loss_curve(relabeled, args.curve_steps, args.curve_batch, args.compile)

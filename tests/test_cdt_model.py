@@ -192,3 +192,67 @@ def test_trainer_state_roundtrip_continues_identically() -> None:
         la, lb = a.step(b)["train/loss"], b_tr.step(b)["train/loss"]
         assert float(la) == float(lb)
     assert b_tr.step_count == 6 and math.isfinite(float(la))
+
+
+def _full_forward(model: CDT, t: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Slow reference: every block on every token, outputs read off afterwards."""
+    b, k = t["states"].shape[:2]
+    r, c = model.scale_inputs(t["returns_to_go"], t["costs_to_go"])
+    te = model.timestep_emb(t["timesteps"])
+    x = torch.stack(
+        (
+            model.return_emb(r.unsqueeze(-1)) + te,
+            model.cost_emb(c.unsqueeze(-1)) + te,
+            model.state_emb(t["states"]) + te,
+            model.action_emb(t["actions"]) + te,
+        ),
+        dim=2,
+    ).reshape(b, 4 * k, -1)
+    x = model.emb_norm(x)
+    for block in model.blocks:
+        x = block(x)
+    x = model.out_norm(x).view(b, k, 4, -1)
+    return model.mu(model.action_trunk(x[:, :, 2])), model.cost_head(x[:, :, 3])
+
+
+def test_pruned_last_block_equals_full_computation() -> None:
+    torch.manual_seed(0)
+    model = build_model(preset("paper"), 8, 2, 300).eval()
+    t = _tensors(_batch())
+    mu, _, logits = _fwd(model, t)
+    want_mu, want_logits = _full_forward(model, t)
+    torch.testing.assert_close(mu, want_mu, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(logits, want_logits, atol=1e-5, rtol=1e-5)
+    act = model.act(t["states"], t["actions"], t["returns_to_go"], t["costs_to_go"], t["timesteps"])
+    torch.testing.assert_close(act, want_mu[:, -1].clamp(-1, 1), atol=1e-5, rtol=1e-5)
+
+
+def test_explicit_attention_matches_sdpa_for_all_and_some_queries() -> None:
+    from cqdt.models.fast_ops import causal_attention
+
+    q, k, v = (torch.randn(3, 4, 12, 8) for _ in range(3))
+    want = nn.functional.scaled_dot_product_attention(q, k, v, is_causal=True)
+    torch.testing.assert_close(causal_attention(q, k, v, 0.0, False), want)
+    rows = torch.tensor([2, 3, 7, 11])
+    got = causal_attention(q[:, :, rows], k, v, 0.0, False, rows)
+    torch.testing.assert_close(got, want[:, :, rows])
+
+
+def test_fast_dropout_law_seeding_and_gradient() -> None:
+    from cqdt.models.fast_ops import Dropout, dropout
+
+    x = torch.ones(400_000, requires_grad=True)
+    torch.manual_seed(3)
+    y = dropout(x, 0.25, True)
+    torch.manual_seed(3)
+    assert torch.equal(y, dropout(x, 0.25, True))  # torch's seed drives the mask
+    kept = y != 0
+    assert abs(kept.float().mean().item() - 0.75) < 0.005
+    torch.testing.assert_close(y[kept], torch.full_like(y[kept], 1 / 0.75))
+    y.sum().backward()
+    assert torch.equal(x.grad, y.detach())  # d(x * mask)/dx = mask
+    assert dropout(x, 0.25, False) is x
+    layer = Dropout(0.5).eval()
+    assert layer(x) is x
+    with pytest.raises(ValueError, match="dropout probability"):
+        Dropout(1.5)

@@ -2,13 +2,17 @@
 //! stream from `(seed, a, b)`, so results do not depend on the thread count or on
 //! the order in which rayon visits items.
 
+const GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
+
 /// SplitMix64 generator: tiny, fast, good enough for sampling indices and uniforms.
 #[derive(Debug, Clone)]
 pub struct Rng {
     state: u64,
 }
 
-fn mix(mut z: u64) -> u64 {
+/// SplitMix64's finaliser: a bijective 64-bit mix.
+#[inline(always)]
+pub(crate) fn mix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
@@ -23,9 +27,16 @@ impl Rng {
         Rng { state: mix(s) }
     }
 
+    /// The `j`-th word after the current one (`j = 0` is what `next_u64` returns next),
+    /// without advancing: SplitMix64 is a counter, so words can be drawn in any order.
+    #[inline(always)]
+    pub fn peek(&self, j: u64) -> u64 {
+        mix(self.state.wrapping_add(GAMMA.wrapping_mul(j + 1)))
+    }
+
     /// Next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        self.state = self.state.wrapping_add(GAMMA);
         mix(self.state)
     }
 

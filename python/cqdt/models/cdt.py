@@ -10,8 +10,9 @@ Input transforms live here, not in the data path, so training and rollouts canno
 RTG is fed as `R * reward_scale`; CTG as `cost_offset - C * cost_scale` when
 `cost_transform` is on (OSRL's `50 - x`), else `C * cost_scale`.
 
-Deviations from OSRL, all deliberate: attention is `scaled_dot_product_attention` with
-`is_causal=True` and no key-padding mask (pads are on the right, so no valid query can see
+Deviations from OSRL, all deliberate: attention is causal (`fast_ops.causal_attention`:
+SDPA's fused kernel, or explicit weights with a cheap dropout mask when training on CPU) with
+no key-padding mask (pads are on the right, so no valid query can see
 one: valid outputs are identical); the state-prediction head (weight 0 in OSRL's loss) and
 the unused `cost_prefix` / `*_cost_feat` options are left out.
 """
@@ -23,6 +24,8 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+
+from cqdt.models.fast_ops import Dropout, causal_attention, residual_dropout
 
 
 class CausalSelfAttention(nn.Module):
@@ -37,17 +40,26 @@ class CausalSelfAttention(nn.Module):
         self.out = nn.Linear(dim, dim)
         self.dropout = dropout
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, queries: Tensor | None = None) -> Tensor:
+        """Attend from every token, or only from the token positions `queries` (int64 [M]):
+        then only those rows are projected to queries and returned ([B,M,D])."""
         b, n, d = x.shape
-        q, k, v = self.qkv(x).view(b, n, 3, self.num_heads, d // self.num_heads).unbind(2)
-        y = F.scaled_dot_product_attention(
+        heads, hd = self.num_heads, d // self.num_heads
+        if queries is None:
+            q, k, v = self.qkv(x).view(b, n, 3, heads, hd).unbind(2)
+        else:
+            w, bias = self.qkv.weight, self.qkv.bias
+            q = F.linear(x[:, queries], w[:d], bias[:d]).view(b, -1, heads, hd)
+            k, v = F.linear(x, w[d:], bias[d:]).view(b, n, 2, heads, hd).unbind(2)
+        y = causal_attention(
             q.transpose(1, 2),
             k.transpose(1, 2),
             v.transpose(1, 2),
-            dropout_p=self.dropout if self.training else 0.0,
-            is_causal=True,
+            self.dropout,
+            self.training,
+            queries,
         )
-        out: Tensor = self.out(y.transpose(1, 2).reshape(b, n, d))
+        out: Tensor = self.out(y.transpose(1, 2).reshape(b, q.shape[1], d))
         return out
 
 
@@ -58,16 +70,17 @@ class Block(nn.Module):
         super().__init__()
         self.ln1 = nn.LayerNorm(dim)
         self.attn = CausalSelfAttention(dim, num_heads, attn_dropout)
-        self.drop = nn.Dropout(resid_dropout)
+        self.resid_dropout = resid_dropout
         self.ln2 = nn.LayerNorm(dim)
-        self.mlp = nn.Sequential(
-            nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim), nn.Dropout(resid_dropout)
-        )
+        self.mlp = nn.Sequential(nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = x + self.drop(self.attn(self.ln1(x)))
-        out: Tensor = x + self.mlp(self.ln2(x))
-        return out
+    def forward(self, x: Tensor, queries: Tensor | None = None) -> Tensor:
+        """All tokens, or only the rows `queries` (the last block needs no others)."""
+        h = self.attn(self.ln1(x), queries)
+        x = residual_dropout(
+            x if queries is None else x[:, queries], h, self.resid_dropout, self.training
+        )
+        return residual_dropout(x, self.mlp(self.ln2(x)), self.resid_dropout, self.training)
 
 
 class CDT(nn.Module):
@@ -112,7 +125,7 @@ class CDT(nn.Module):
         self.return_emb = nn.Linear(1, e)
         self.cost_emb = nn.Linear(1, e)
         self.emb_norm = nn.LayerNorm(e)
-        self.emb_drop = nn.Dropout(embedding_dropout)
+        self.emb_drop = Dropout(embedding_dropout)
         self.blocks = nn.ModuleList(
             Block(e, num_heads, attention_dropout, residual_dropout) for _ in range(num_layers)
         )
@@ -156,6 +169,29 @@ class CDT(nn.Module):
         costs_to_go: Tensor,
         timesteps: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor]:
+        h_state, h_action = self._encode(
+            states, actions, returns_to_go, costs_to_go, timesteps, last_only=False
+        )
+        h = self.action_trunk(h_state)
+        return self.mu(h), self.log_std(h), self.cost_head(h_action)
+
+    def _encode(
+        self,
+        states: Tensor,
+        actions: Tensor,
+        returns_to_go: Tensor,
+        costs_to_go: Tensor,
+        timesteps: Tensor,
+        *,
+        last_only: bool,
+    ) -> tuple[Tensor, Tensor | None]:
+        """Final hidden states at the state and action tokens ([B,K,E] each), or with
+        `last_only` at the last state token alone ([B,1,E], None).
+
+        The last block runs only for the tokens whose outputs are read: the return and
+        cost tokens only serve as keys and values there, so skipping their queries and MLP
+        rows changes nothing but the work (a sixth of the matmuls in training).
+        """
         b, k = states.shape[:2]
         if k > self.seq_len:
             raise ValueError(f"context of {k} steps exceeds seq_len {self.seq_len}")
@@ -171,12 +207,15 @@ class CDT(nn.Module):
             dim=2,
         ).reshape(b, 4 * k, -1)
         x = self.emb_drop(self.emb_norm(tokens))
-        for block in self.blocks:
+        for block in self.blocks[:-1]:
             x = block(x)
-        x = self.out_norm(x).reshape(b, k, 4, -1)
-        h_state, h_action = x[:, :, 2], x[:, :, 3]
-        h = self.action_trunk(h_state)
-        return self.mu(h), self.log_std(h), self.cost_head(h_action)
+        pos = torch.arange(4 * k, device=x.device).view(k, 4)
+        queries = pos[-1:, 2] if last_only else pos[:, 2:].reshape(-1)
+        x = self.out_norm(self.blocks[-1](x, queries))
+        if last_only:
+            return x, None
+        x = x.view(b, k, 2, -1)
+        return x[:, :, 0], x[:, :, 1]
 
     @torch.no_grad()
     def act(
@@ -188,9 +227,9 @@ class CDT(nn.Module):
         timesteps: Tensor,
     ) -> Tensor:
         """Deterministic action for the last context step: the Gaussian mean, clamped."""
-        mu, _, _ = self(states, actions, returns_to_go, costs_to_go, timesteps)
-        action: Tensor = mu[:, -1].clamp(-self.max_action, self.max_action)
-        return action
+        h, _ = self._encode(states, actions, returns_to_go, costs_to_go, timesteps, last_only=True)
+        mu: Tensor = self.mu(self.action_trunk(h[:, -1]))
+        return mu.clamp(-self.max_action, self.max_action)
 
 
 def gaussian_terms(mu: Tensor, log_std: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:

@@ -298,6 +298,23 @@ fn find_non_finite<'py>(
     Ok(py.detach(|| install(num_threads, || crate::error::find_non_finite(v))))
 }
 
+/// Fill the uint8 buffer `out` with a dropout keep-mask (0 or 1), GIL released.
+#[pyfunction]
+#[pyo3(signature = (out, p, seed, num_threads=0))]
+fn dropout_mask_into<'py>(
+    py: Python<'py>,
+    mut out: numpy::PyReadwriteArray1<'py, u8>,
+    p: f64,
+    seed: u64,
+    num_threads: usize,
+) -> PyResult<()> {
+    let buf = out
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("out: array must be C-contiguous"))?;
+    py.detach(|| install(num_threads, || crate::masks::keep_mask(buf, p, seed)))
+        .map_err(|e| to_py(py, e))
+}
+
 #[pymodule]
 fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
@@ -310,6 +327,7 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
+    m.add_function(wrap_pyfunction!(dropout_mask_into, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
     Ok(())
