@@ -256,3 +256,36 @@ def test_fast_dropout_law_seeding_and_gradient() -> None:
     assert layer(x) is x
     with pytest.raises(ValueError, match="dropout probability"):
         Dropout(1.5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_fused_residual_and_softmax_dropout_match_composed_ops(dtype: torch.dtype) -> None:
+    from cqdt.models.fast_ops import dropout, residual_dropout, softmax_dropout
+
+    def mask_for(seed: int, shape: tuple[int, ...], p: float) -> torch.Tensor:
+        torch.manual_seed(seed)  # the same seed draw gives the same mask on ones
+        return dropout(torch.ones(shape), p, True)
+
+    x = torch.randn(6, 40, 32, requires_grad=True)
+    h = torch.randn(6, 40, 32).to(dtype).requires_grad_()
+    torch.manual_seed(7)
+    y = residual_dropout(x, h, 0.2, True)
+    m = mask_for(7, (6, 40, 32), 0.2)
+    assert y.dtype == torch.float32
+    assert torch.equal(y, x.detach() + h.detach().float() * m)
+    g = torch.randn_like(y)
+    y.backward(g)
+    assert torch.equal(x.grad, g)
+    assert h.grad.dtype == dtype and torch.equal(h.grad, (g * m).to(dtype))
+
+    scores = torch.randn(5, 12, 12).to(dtype).requires_grad_()
+    torch.manual_seed(8)
+    w = softmax_dropout(scores, 0.3, True)
+    m = mask_for(8, (5, 12, 12), 0.3)
+    ref_scores = scores.detach().clone().requires_grad_()
+    ref = (torch.softmax(ref_scores, -1, dtype=torch.float32) * m).to(dtype)
+    assert w.dtype == dtype and torch.equal(w, ref)
+    gw = torch.randn(5, 12, 12).to(dtype)
+    w.backward(gw)
+    ref.backward(gw)
+    torch.testing.assert_close(scores.grad, ref_scores.grad)

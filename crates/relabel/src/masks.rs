@@ -1,10 +1,13 @@
-//! Dropout keep-masks for the CDT trainer, drawn in parallel from counter-based streams.
+//! Fused inverted dropout for the CDT trainer, with masks drawn from counter-based streams.
 //!
-//! On CPU, torch's dropout draws one MT19937 Bernoulli per element (about 9 ns); here one
-//! SplitMix64 word feeds four elements, each kept when its 16-bit lane is at least
-//! `round(p * 2^16)`. The drop probability is therefore `round(p * 2^16) / 2^16`, within
-//! 2^-17 of `p`. Chunk `i` draws from stream `(seed, i)`, so the mask depends on the seed
-//! alone, never on the thread count.
+//! On CPU, torch's dropout draws one MT19937 Bernoulli per element (about 9 ns) and
+//! materialises the mask; autocast adds casts between float32 and bf16 around it. Here
+//! element `i` is kept when its 16-bit lane of a SplitMix64 word is at least
+//! `round(p * 2^16)` (so the drop probability is `round(p * 2^16) / 2^16`, within 2^-17 of
+//! `p`), the mask is never stored (backward regenerates it from the same seed), and the
+//! scale, the cast and an optional residual add happen in the same pass. Chunk `c` of
+//! `CHUNK` elements draws from stream `(seed, c)`; word `j` of a chunk feeds its elements
+//! `4j..4j+4`, lowest 16 bits first. Results depend on the seed alone, never on threads.
 
 use rayon::prelude::*;
 
@@ -12,7 +15,47 @@ use crate::error::Error;
 use crate::rng::Rng;
 
 /// Elements per parallel chunk (a multiple of 4: one word per four elements).
-const CHUNK: usize = 1 << 14;
+pub const CHUNK: usize = 1 << 14;
+const _: () = assert!(CHUNK % BLOCK == 0);
+
+/// A bf16 value as its bit pattern (the upper half of an IEEE float32).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(transparent)]
+pub struct Bf16(pub u16);
+
+/// A storage type the kernels read and write: float32, or bf16 rounded to nearest even.
+pub trait Elem: Copy + Send + Sync {
+    fn to_f32(self) -> f32;
+    fn from_f32(v: f32) -> Self;
+}
+
+impl Elem for f32 {
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        v
+    }
+}
+
+impl Elem for Bf16 {
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        f32::from_bits(u32::from(self.0) << 16)
+    }
+    /// Round to nearest even, NaN to the canonical 0x7FC0: PyTorch's `c10::BFloat16`.
+    #[inline(always)]
+    fn from_f32(v: f32) -> Self {
+        let bits = v.to_bits();
+        if v.is_nan() {
+            return Bf16(0x7fc0);
+        }
+        let bias = 0x7fff + ((bits >> 16) & 1);
+        Bf16((bits.wrapping_add(bias) >> 16) as u16)
+    }
+}
 
 /// The 16-bit threshold for drop probability `p`; errors unless 0 <= p < 1.
 pub fn drop_threshold(p: f64) -> Result<u32, Error> {
@@ -25,49 +68,144 @@ pub fn drop_threshold(p: f64) -> Result<u32, Error> {
     Ok((p * 65536.0).round() as u32)
 }
 
-/// Fill `out` with 0 (dropped) or 1 (kept); the caller scales kept values by 1 / (1 - p).
-/// One byte per element keeps the mask a quarter the size of a float one.
-pub fn keep_mask(out: &mut [u8], p: f64, seed: u64) -> Result<(), Error> {
-    let threshold = drop_threshold(p)?;
+#[derive(Clone, Copy)]
+struct Law {
+    threshold: u32,
+    scale: f32,
+}
+
+impl Law {
+    fn new(p: f64) -> Result<Self, Error> {
+        Ok(Law {
+            threshold: drop_threshold(p)?,
+            scale: (1.0 / (1.0 - p)) as f32,
+        })
+    }
+}
+
+/// `out[i] = input[i] * keep_i / (1 - p)`, converted to `O`: dropout's forward, and its
+/// backward (the same mask applied to the gradient).
+pub fn dropout<I: Elem, O: Elem>(
+    input: &[I],
+    out: &mut [O],
+    p: f64,
+    seed: u64,
+) -> Result<(), Error> {
+    check_same(input.len(), out.len(), "out")?;
+    let law = Law::new(p)?;
     out.par_chunks_mut(CHUNK)
+        .zip(input.par_chunks(CHUNK))
         .enumerate()
-        .for_each(|(i, chunk)| fill_chunk(chunk, threshold, Rng::stream(seed, i as u64, 0)));
+        .for_each(|(c, (o, i))| {
+            let rng = Rng::stream(seed, c as u64, 0);
+            #[cfg(target_arch = "x86_64")]
+            if has_avx512() {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { scale_avx512(o, i, law, &rng) };
+            }
+            scale_chunk(o, i, law, &rng);
+        });
     Ok(())
 }
 
-fn fill_chunk(chunk: &mut [u8], threshold: u32, rng: Rng) {
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx512dq") {
-        // SAFETY: the CPU has the features the function is compiled for.
-        unsafe { fill_avx512(chunk, threshold, &rng) };
-        return;
-    }
-    fill_lanes(chunk, threshold, &rng);
+/// `out[i] = x[i] + h[i] * keep_i / (1 - p)`: a residual branch with dropout, one pass.
+pub fn dropout_add<I: Elem>(
+    x: &[f32],
+    h: &[I],
+    out: &mut [f32],
+    p: f64,
+    seed: u64,
+) -> Result<(), Error> {
+    check_same(x.len(), h.len(), "h")?;
+    check_same(x.len(), out.len(), "out")?;
+    let law = Law::new(p)?;
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK).zip(h.par_chunks(CHUNK)))
+        .enumerate()
+        .for_each(|(c, (o, (xs, hs)))| {
+            let rng = Rng::stream(seed, c as u64, 0);
+            #[cfg(target_arch = "x86_64")]
+            if has_avx512() {
+                // SAFETY: the CPU has the features the function is compiled for.
+                return unsafe { add_avx512(o, xs, hs, law, &rng) };
+            }
+            add_chunk(o, xs, hs, law, &rng);
+        });
+    Ok(())
 }
 
-/// `fill_lanes` compiled for AVX-512 (64-bit multiplies vectorise there): about 3x faster.
+fn check_same(expected: usize, got: usize, field: &'static str) -> Result<(), Error> {
+    crate::error::check_len(field, expected, got)
+}
+
+/// AVX-512 lets the 64-bit multiplies of the generator and the bf16 rounding vectorise
+/// (about 3x faster than the baseline x86-64 build).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq")]
-unsafe fn fill_avx512(chunk: &mut [u8], threshold: u32, rng: &Rng) {
-    fill_lanes(chunk, threshold, rng);
+fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512dq")
+        && std::arch::is_x86_feature_detected!("avx512bw")
 }
 
-/// Word `j` of the stream feeds elements `4j..4j+4`, lowest 16 bits first.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
+unsafe fn scale_avx512<I: Elem, O: Elem>(out: &mut [O], input: &[I], law: Law, rng: &Rng) {
+    scale_chunk(out, input, law, rng);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
+unsafe fn add_avx512<I: Elem>(out: &mut [f32], x: &[f32], h: &[I], law: Law, rng: &Rng) {
+    add_chunk(out, x, h, law, rng);
+}
+
+/// Elements per block: the 16-bit lanes of `BLOCK / 4` words are drawn into a stack buffer
+/// first, then applied in a plain loop; both loops vectorise.
+const BLOCK: usize = 256;
+
+/// The 16-bit lanes for elements `start..start + BLOCK` of a chunk (word `j` feeds elements
+/// `4j..4j+4`, lowest 16 bits first).
 #[inline(always)]
-fn fill_lanes(chunk: &mut [u8], threshold: u32, rng: &Rng) {
-    let done = chunk.len() / 4;
-    let mut quads = chunk.chunks_exact_mut(4);
-    for (j, quad) in (&mut quads).enumerate() {
-        let word = rng.peek(j as u64);
-        for (lane, v) in quad.iter_mut().enumerate() {
-            let bits = ((word >> (16 * lane)) & 0xffff) as u32;
-            *v = u8::from(bits >= threshold);
+fn lanes(rng: &Rng, start: usize) -> [u16; BLOCK] {
+    let mut lanes = [0u16; BLOCK];
+    for (w, quad) in lanes.chunks_exact_mut(4).enumerate() {
+        let word = rng.peek((start / 4 + w) as u64);
+        for (l, v) in quad.iter_mut().enumerate() {
+            *v = (word >> (16 * l)) as u16;
         }
     }
-    let word = rng.peek(done as u64);
-    for (lane, v) in quads.into_remainder().iter_mut().enumerate() {
-        let bits = ((word >> (16 * lane)) & 0xffff) as u32;
-        *v = u8::from(bits >= threshold);
+    lanes
+}
+
+#[inline(always)]
+fn factor(bits: u16, law: Law) -> f32 {
+    if u32::from(bits) >= law.threshold {
+        law.scale
+    } else {
+        0.0
+    }
+}
+
+#[inline(always)]
+fn scale_chunk<I: Elem, O: Elem>(out: &mut [O], input: &[I], law: Law, rng: &Rng) {
+    for (b, (ob, ib)) in out.chunks_mut(BLOCK).zip(input.chunks(BLOCK)).enumerate() {
+        let bits = lanes(rng, b * BLOCK);
+        for ((o, &i), &m) in ob.iter_mut().zip(ib).zip(&bits) {
+            *o = O::from_f32(i.to_f32() * factor(m, law));
+        }
+    }
+}
+
+#[inline(always)]
+fn add_chunk<I: Elem>(out: &mut [f32], x: &[f32], h: &[I], law: Law, rng: &Rng) {
+    let blocks = out
+        .chunks_mut(BLOCK)
+        .zip(x.chunks(BLOCK))
+        .zip(h.chunks(BLOCK));
+    for (b, ((ob, xb), hb)) in blocks.enumerate() {
+        let bits = lanes(rng, b * BLOCK);
+        for (((o, &xv), &hv), &m) in ob.iter_mut().zip(xb).zip(hb).zip(&bits) {
+            *o = xv + hv.to_f32() * factor(m, law);
+        }
     }
 }
 
@@ -75,48 +213,89 @@ fn fill_lanes(chunk: &mut [u8], threshold: u32, rng: &Rng) {
 mod tests {
     use super::*;
 
-    #[test]
-    fn keeps_about_one_minus_p() {
-        let mut out = vec![7u8; 1 << 20];
-        keep_mask(&mut out, 0.1, 3).unwrap();
-        let kept = out.iter().filter(|&&v| v == 1).count() as f64 / out.len() as f64;
-        assert!((kept - 0.9).abs() < 0.002, "{kept}");
-        assert!(out.iter().all(|&v| v <= 1));
-    }
-
-    #[test]
-    fn zero_p_keeps_all_and_bad_p_errors() {
-        let mut out = vec![0u8; 100];
-        keep_mask(&mut out, 0.0, 1).unwrap();
-        assert!(out.iter().all(|&v| v == 1));
-        assert!(keep_mask(&mut out, 1.0, 1).is_err());
-        assert!(keep_mask(&mut out, -0.1, 1).is_err());
-        assert!(keep_mask(&mut out, f64::NAN, 1).is_err());
-    }
-
-    #[test]
-    fn vectorised_path_equals_sequential_draws() {
-        // Element 4j + l is lane l of the j-th `next_u64` of chunk i's stream.
-        let mut out = vec![0u8; CHUNK + 7];
-        keep_mask(&mut out, 0.4, 11).unwrap();
-        let t = drop_threshold(0.4).unwrap();
-        for (i, chunk) in out.chunks(CHUNK).enumerate() {
-            let mut rng = Rng::stream(11, i as u64, 0);
-            for (j, quad) in chunk.chunks(4).enumerate() {
-                let word = rng.next_u64();
-                for (l, &v) in quad.iter().enumerate() {
-                    let keep = ((word >> (16 * l)) & 0xffff) as u32 >= t;
-                    assert_eq!(v, u8::from(keep), "chunk {i} word {j} lane {l}");
+    /// Slow reference: element by element, words drawn with `next_u64`.
+    fn reference_factors(n: usize, p: f64, seed: u64) -> Vec<f32> {
+        let law = Law::new(p).unwrap();
+        let mut out = Vec::with_capacity(n);
+        for c in 0..n.div_ceil(CHUNK) {
+            let mut rng = Rng::stream(seed, c as u64, 0);
+            let len = CHUNK.min(n - c * CHUNK);
+            let mut word = 0;
+            for k in 0..len {
+                if k % 4 == 0 {
+                    word = rng.next_u64();
                 }
+                let bits = ((word >> (16 * (k % 4))) & 0xffff) as u32;
+                out.push(if bits >= law.threshold {
+                    law.scale
+                } else {
+                    0.0
+                });
             }
+        }
+        out
+    }
+
+    #[test]
+    fn dropout_matches_reference_and_keeps_one_minus_p() {
+        let n = 3 * CHUNK + 7;
+        let input: Vec<f32> = (0..n).map(|i| (i % 13) as f32 - 6.0).collect();
+        let mut out = vec![0f32; n];
+        dropout(&input, &mut out, 0.1, 3).unwrap();
+        let f = reference_factors(n, 0.1, 3);
+        for i in 0..n {
+            assert_eq!(out[i], input[i] * f[i], "element {i}");
+        }
+        let kept = f.iter().filter(|&&v| v != 0.0).count() as f64 / n as f64;
+        assert!((kept - 0.9).abs() < 0.005, "{kept}");
+    }
+
+    #[test]
+    fn dropout_add_and_bf16_round_trip() {
+        let n = CHUNK + 5;
+        let x: Vec<f32> = (0..n).map(|i| i as f32 * 0.5).collect();
+        let h: Vec<Bf16> = (0..n)
+            .map(|i| Bf16::from_f32(1.0 + i as f32 * 1e-3))
+            .collect();
+        let mut out = vec![0f32; n];
+        dropout_add(&x, &h, &mut out, 0.3, 9).unwrap();
+        let f = reference_factors(n, 0.3, 9);
+        for i in 0..n {
+            assert_eq!(out[i], x[i] + h[i].to_f32() * f[i], "element {i}");
+        }
+        let mut back = vec![Bf16::default(); n];
+        dropout(&out, &mut back, 0.0, 1).unwrap();
+        for i in 0..n {
+            assert_eq!(back[i], Bf16::from_f32(out[i]));
         }
     }
 
     #[test]
-    fn same_seed_same_mask_at_any_thread_count() {
+    fn bf16_rounds_to_nearest_even_like_torch() {
+        assert_eq!(Bf16::from_f32(1.0).0, 0x3f80);
+        assert_eq!(Bf16::from_f32(f32::from_bits(0x3f80_8000)).0, 0x3f80); // tie -> even
+        assert_eq!(Bf16::from_f32(f32::from_bits(0x3f81_8000)).0, 0x3f82); // tie -> even
+        assert_eq!(Bf16::from_f32(f32::from_bits(0x3f80_8001)).0, 0x3f81);
+        assert_eq!(Bf16::from_f32(f32::NAN).0, 0x7fc0);
+        assert_eq!(Bf16(0xbf80).to_f32(), -1.0);
+    }
+
+    #[test]
+    fn bad_p_and_lengths_error() {
+        let mut out = vec![0f32; 4];
+        assert!(dropout(&[1f32; 4], &mut out, 1.0, 1).is_err());
+        assert!(dropout(&[1f32; 4], &mut out, -0.1, 1).is_err());
+        assert!(dropout(&[1f32; 4], &mut out, f64::NAN, 1).is_err());
+        assert!(dropout(&[1f32; 3], &mut out, 0.1, 1).is_err());
+        assert!(dropout_add(&[1f32; 4], &[1f32; 3], &mut out, 0.1, 1).is_err());
+    }
+
+    #[test]
+    fn same_seed_same_result_at_any_thread_count() {
+        let input = vec![1f32; 100_003];
         let run = |threads: usize, seed: u64| {
-            let mut out = vec![0u8; 100_003];
-            crate::pool::install(threads, || keep_mask(&mut out, 0.3, seed)).unwrap();
+            let mut out = vec![0f32; input.len()];
+            crate::pool::install(threads, || dropout(&input, &mut out, 0.3, seed)).unwrap();
             out
         };
         assert_eq!(run(1, 5), run(4, 5));

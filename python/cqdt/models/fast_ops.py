@@ -1,14 +1,17 @@
 """Dropout and causal attention that are cheap on CPU, with the same law as PyTorch's.
 
 Why: on CPU, `F.dropout` draws one Bernoulli per element through MT19937 (about 9 ns an
-element), attention dropout forces `scaled_dot_product_attention` onto its math path, and
-SDPA's fused bf16 backward is slow at CDT's shapes (191 ms vs 17 ms here for batch 256);
-together they were over half of a CDT training step (profiled). Here the keep mask comes
-from the Rust core (`_relabel.dropout_mask_into`: one byte per element, four elements per
-SplitMix64 word, drop probability `round(p * 2^16) / 2^16`, within 2^-17 of p; kept values
-are scaled by 1 / (1 - p) in float32 as in PyTorch), seeded by one draw from torch's CPU
-generator, so `torch.manual_seed` and saved RNG states keep runs reproducible and resumable.
-Other devices use PyTorch's ops.
+element) and stores the mask; under autocast every residual add and the attention weights
+also pay float32/bf16 casts; attention dropout forces `scaled_dot_product_attention` onto
+its math path, and SDPA's fused bf16 backward is slow at CDT's shapes (191 ms vs 17 ms here
+for batch 256). Together that was over half of a CDT training step (profiled).
+
+Here dropout is one Rust pass (`_relabel.dropout_apply`) that draws the mask, scales by
+1 / (1 - p) in float32, casts and optionally adds the residual; backward regenerates the
+same mask from the same seed, so no mask is stored. The drop probability is
+`round(p * 2^16) / 2^16`, within 2^-17 of p. Each call draws its seed from torch's CPU
+generator, so `torch.manual_seed` and saved RNG states keep runs reproducible and
+resumable. Other devices, and dtypes other than float32/bf16, use PyTorch's ops.
 """
 
 from __future__ import annotations
@@ -16,79 +19,115 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cqdt import _relabel
 
-
-def keep_mask(shape: torch.Size, p: float) -> Tensor:
-    """A uint8 CPU tensor of 0 (drop) and 1 (keep), each entry kept with probability ~(1 - p).
-
-    Callers fold the 1 / (1 - p) scale into the multiply (`addcmul`'s `value`), so the
-    scale is applied in float32 exactly, whatever the activations' dtype.
-    """
-    mask = torch.empty(shape, dtype=torch.uint8)
-    seed = int(torch.empty((), dtype=torch.int64).random_(-(1 << 63), None)) & ((1 << 64) - 1)
-    _relabel.dropout_mask_into(mask.view(-1).numpy(), p, seed)
-    return mask
+_FUSED = (torch.float32, torch.bfloat16)
 
 
-def _zero(dtype: torch.dtype) -> Tensor:
-    # One element, not 0-d: it takes part in type promotion, so the result has `dtype`.
-    return torch.zeros(1, dtype=dtype)
+def _seed() -> int:
+    return int(torch.empty((), dtype=torch.int64).random_(-(1 << 63), None)) & ((1 << 64) - 1)
 
 
-def dropout(x: Tensor, p: float, training: bool) -> Tensor:
-    """`F.dropout(x, p, training)`; on CPU with the Rust keep mask."""
-    if not training or p == 0.0:
-        return x
-    if x.device.type != "cpu" or p >= 1.0:
-        return F.dropout(x, p, True)
-    return torch.addcmul(_zero(x.dtype), x, keep_mask(x.shape, p), value=1.0 / (1.0 - p))
+def _flat(t: Tensor) -> np.ndarray:
+    """A flat NumPy view of a contiguous CPU tensor (bf16 as its int16 bit patterns)."""
+    t = t.detach().reshape(-1)
+    return (t.view(torch.int16) if t.dtype == torch.bfloat16 else t).numpy()
 
 
-def residual_dropout(x: Tensor, h: Tensor, p: float, training: bool) -> Tensor:
-    """`x + dropout(h)`; on CPU one `addcmul` with the keep mask instead of two passes."""
-    if not training or p == 0.0:
-        return x + h
-    if h.device.type != "cpu" or p >= 1.0:
-        return x + F.dropout(h, p, True)
-    return torch.addcmul(x, h, keep_mask(h.shape, p), value=1.0 / (1.0 - p))
+def _fusable(*ts: Tensor) -> bool:
+    return all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts)
+
+
+def _apply(src: Tensor, dtype: torch.dtype, p: float, seed: int) -> Tensor:
+    out = torch.empty(src.shape, dtype=dtype)
+    _relabel.dropout_apply(_flat(src.contiguous()), _flat(out), p, seed)
+    return out
+
+
+class _Dropout(torch.autograd.Function):
+    """y = x * keep / (1 - p); the gradient gets the same mask."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, p: float) -> Tensor:
+        ctx.p, ctx.seed, ctx.dtype = p, _seed(), x.dtype
+        return _apply(x, x.dtype, p, ctx.seed)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
+        return _apply(grad, ctx.dtype, ctx.p, ctx.seed), None
+
+
+class _ResidualDropout(torch.autograd.Function):
+    """y = x + h * keep / (1 - p) in float32 (x float32; h float32 or bf16)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, h: Tensor, p: float) -> Tensor:
+        ctx.p, ctx.seed, ctx.dtype = p, _seed(), h.dtype
+        out = torch.empty(x.shape, dtype=torch.float32)
+        _relabel.dropout_apply(
+            _flat(h.contiguous()), _flat(out), p, ctx.seed, residual=_flat(x.contiguous())
+        )
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, Tensor, None]:
+        return grad, _apply(grad, ctx.dtype, ctx.p, ctx.seed), None
 
 
 class _SoftmaxDropout(torch.autograd.Function):
-    """softmax in float32, then dropout, returned in the scores' dtype; CPU only.
+    """softmax in float32, dropout, result in the scores' dtype; CPU float32/bf16 only.
 
-    Written out so the float32 probabilities are saved once and the cast back to bf16 is
-    fused into the mask multiply (forward) and the softmax backward (backward): two passes
-    over the [B·H, M, N] weights fewer each way than the composed ops.
+    Saves the float32 probabilities once; the mask, scale and cast are one pass each way.
     """
 
     @staticmethod
     def forward(ctx: Any, scores: Tensor, p: float) -> Tensor:
         probs = torch.softmax(scores, dim=-1, dtype=torch.float32)
-        ctx.p, ctx.scores_dtype = p, scores.dtype
-        if p == 0.0:
-            ctx.save_for_backward(probs)
-            return probs.to(scores.dtype)
-        mask = keep_mask(probs.shape, p)
-        weights = torch.empty_like(scores)
-        torch.addcmul(_zero(torch.float32), probs, mask, value=1.0 / (1.0 - p), out=weights)
-        ctx.save_for_backward(probs, mask)
-        return weights
+        ctx.p, ctx.seed, ctx.dtype = p, _seed(), scores.dtype
+        ctx.save_for_backward(probs)
+        return _apply(probs, scores.dtype, p, ctx.seed)
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
-        probs, *mask = ctx.saved_tensors
-        if mask:
-            grad_probs = torch.addcmul(
-                _zero(torch.float32), grad, mask[0], value=1.0 / (1.0 - ctx.p)
-            )
-        else:
-            grad_probs = grad.float()
-        return torch._softmax_backward_data(grad_probs, probs, -1, ctx.scores_dtype), None
+        (probs,) = ctx.saved_tensors
+        grad_probs = _apply(grad, torch.float32, ctx.p, ctx.seed)
+        return torch._softmax_backward_data(grad_probs, probs, -1, ctx.dtype), None
+
+
+def dropout(x: Tensor, p: float, training: bool) -> Tensor:
+    """`F.dropout(x, p, training)`; fused on CPU."""
+    if not training or p == 0.0:
+        return x
+    if not _fusable(x) or p >= 1.0:
+        return F.dropout(x, p, True)
+    out: Tensor = _Dropout.apply(x, p)
+    return out
+
+
+def residual_dropout(x: Tensor, h: Tensor, p: float, training: bool) -> Tensor:
+    """`x + dropout(h)`; on CPU one fused pass when x is float32 and shapes agree."""
+    if not training or p == 0.0:
+        return x + h
+    if not _fusable(x, h) or x.dtype != torch.float32 or x.shape != h.shape or p >= 1.0:
+        return x + F.dropout(h, p, True)
+    out: Tensor = _ResidualDropout.apply(x, h, p)
+    return out
+
+
+def softmax_dropout(scores: Tensor, p: float, training: bool) -> Tensor:
+    """softmax(scores) (float32 accumulation) with dropout `p`, in the scores' dtype."""
+    if not training or p == 0.0:
+        return torch.softmax(scores, dim=-1, dtype=torch.float32).to(scores.dtype)
+    if not _fusable(scores) or p >= 1.0:
+        probs = torch.softmax(scores, dim=-1, dtype=torch.float32)
+        return F.dropout(probs, p, True).to(scores.dtype)
+    out: Tensor = _SoftmaxDropout.apply(scores, p)
+    return out
 
 
 class Dropout(nn.Module):
@@ -134,5 +173,5 @@ def causal_attention(
     scores = torch.baddbmm(
         bias, q.reshape(-1, m, d), k.reshape(-1, n, d).transpose(1, 2), alpha=1.0 / math.sqrt(d)
     )
-    weights = _SoftmaxDropout.apply(scores, p if training else 0.0)
+    weights = softmax_dropout(scores, p, training)
     return torch.matmul(weights.to(v.dtype), v.reshape(-1, n, d)).view(*lead, m, d)

@@ -14,6 +14,7 @@ use pyo3::prelude::*;
 
 use crate::episodes::{self, Tail};
 use crate::error::Error;
+use crate::masks::Bf16;
 use crate::osrl_pf::{self, OsrlOptions};
 use crate::pareto::{self, Augment};
 use crate::pool::install;
@@ -298,21 +299,114 @@ fn find_non_finite<'py>(
     Ok(py.detach(|| install(num_threads, || crate::error::find_non_finite(v))))
 }
 
-/// Fill the uint8 buffer `out` with a dropout keep-mask (0 or 1), GIL released.
+/// A flat float32 or bf16 (int16 bit pattern) array, read-only or writable.
+enum Flat<'py> {
+    F32(numpy::PyReadonlyArray1<'py, f32>),
+    Bf16(numpy::PyReadonlyArray1<'py, i16>),
+}
+
+enum FlatMut<'py> {
+    F32(numpy::PyReadwriteArray1<'py, f32>),
+    Bf16(numpy::PyReadwriteArray1<'py, i16>),
+}
+
+fn dtype_error(name: &str) -> PyErr {
+    PyValueError::new_err(format!(
+        "{name}: expected a 1-D C-contiguous float32 array or int16 (bf16 bits) array"
+    ))
+}
+
+fn flat<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<Flat<'py>> {
+    if let Ok(v) = a.extract() {
+        return Ok(Flat::F32(v));
+    }
+    a.extract().map(Flat::Bf16).map_err(|_| dtype_error(name))
+}
+
+fn flat_mut<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<FlatMut<'py>> {
+    if let Ok(v) = a.extract() {
+        return Ok(FlatMut::F32(v));
+    }
+    a.extract()
+        .map(FlatMut::Bf16)
+        .map_err(|_| dtype_error(name))
+}
+
+fn as_bf16(v: &[i16]) -> &[Bf16] {
+    // SAFETY: Bf16 is a repr(transparent) u16, which has i16's size and alignment.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast(), v.len()) }
+}
+
+fn as_bf16_mut(v: &mut [i16]) -> &mut [Bf16] {
+    // SAFETY: as in `as_bf16`; the borrow is unique.
+    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast(), v.len()) }
+}
+
+fn contiguous<R>(r: Result<R, numpy::AsSliceError>, name: &str) -> PyResult<R> {
+    r.map_err(|_| PyValueError::new_err(format!("{name}: array must be C-contiguous")))
+}
+
+/// Inverted dropout in one pass, GIL released: `out = input * keep / (1 - p)`, or with
+/// `residual` (float32) `out = residual + input * keep / (1 - p)` (then `out` is float32).
+/// Arrays are flat float32 or bf16 bit patterns (int16); the mask is a function of `seed`.
 #[pyfunction]
-#[pyo3(signature = (out, p, seed, num_threads=0))]
-fn dropout_mask_into<'py>(
+#[pyo3(signature = (input, out, p, seed, residual=None, num_threads=0))]
+fn dropout_apply<'py>(
     py: Python<'py>,
-    mut out: numpy::PyReadwriteArray1<'py, u8>,
+    input: Bound<'py, PyAny>,
+    out: Bound<'py, PyAny>,
     p: f64,
     seed: u64,
+    residual: Option<numpy::PyReadonlyArray1<'py, f32>>,
     num_threads: usize,
 ) -> PyResult<()> {
-    let buf = out
-        .as_slice_mut()
-        .map_err(|_| PyValueError::new_err("out: array must be C-contiguous"))?;
-    py.detach(|| install(num_threads, || crate::masks::keep_mask(buf, p, seed)))
-        .map_err(|e| to_py(py, e))
+    use crate::masks::{dropout, dropout_add};
+    let inp = flat(&input, "input")?;
+    let mut dst = flat_mut(&out, "out")?;
+    let result = match (&inp, &mut dst, &residual) {
+        (Flat::F32(i), FlatMut::F32(o), None) => {
+            let (i, o) = (
+                contiguous(i.as_slice(), "input")?,
+                contiguous(o.as_slice_mut(), "out")?,
+            );
+            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
+        }
+        (Flat::F32(i), FlatMut::Bf16(o), None) => {
+            let i = contiguous(i.as_slice(), "input")?;
+            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
+            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
+        }
+        (Flat::Bf16(i), FlatMut::F32(o), None) => {
+            let i = as_bf16(contiguous(i.as_slice(), "input")?);
+            let o = contiguous(o.as_slice_mut(), "out")?;
+            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
+        }
+        (Flat::Bf16(i), FlatMut::Bf16(o), None) => {
+            let i = as_bf16(contiguous(i.as_slice(), "input")?);
+            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
+            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
+        }
+        (h, FlatMut::F32(o), Some(x)) => {
+            let x = contiguous(x.as_slice(), "residual")?;
+            let o = contiguous(o.as_slice_mut(), "out")?;
+            match h {
+                Flat::F32(h) => {
+                    let h = contiguous(h.as_slice(), "input")?;
+                    py.detach(|| install(num_threads, || dropout_add(x, h, o, p, seed)))
+                }
+                Flat::Bf16(h) => {
+                    let h = as_bf16(contiguous(h.as_slice(), "input")?);
+                    py.detach(|| install(num_threads, || dropout_add(x, h, o, p, seed)))
+                }
+            }
+        }
+        (_, FlatMut::Bf16(_), Some(_)) => {
+            return Err(PyValueError::new_err(
+                "out: must be float32 when residual is given",
+            ))
+        }
+    };
+    result.map_err(|e| to_py(py, e))
 }
 
 #[pymodule]
@@ -327,7 +421,7 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
-    m.add_function(wrap_pyfunction!(dropout_mask_into, m)?)?;
+    m.add_function(wrap_pyfunction!(dropout_apply, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
     Ok(())
