@@ -4,6 +4,8 @@
 //! faults; at 10M steps that is ~10k faults per label array and dominates the relabel pass.
 //! Advising the kernel before the first touch lets it fault 2 MiB pages instead.
 
+use std::mem::MaybeUninit;
+
 const HUGE_THRESHOLD: usize = 2 << 20;
 
 /// A zero-filled `Vec<f32>` of length `n`, huge-page advised when large.
@@ -13,8 +15,30 @@ pub fn zeroed_f32(n: usize) -> Vec<f32> {
     v
 }
 
+/// An uninitialised `Vec` of length `n` for a pass that writes every element: unlike
+/// [`zeroed_f32`] it never zero-fills, so memory the allocator reuses costs no extra pass.
+/// Convert with [`assume_init`] once every element is written.
+pub fn uninit_f32(n: usize) -> Vec<MaybeUninit<f32>> {
+    let mut v = Vec::with_capacity(n);
+    // SAFETY: MaybeUninit<f32> needs no initialisation; capacity is n.
+    unsafe { v.set_len(n) };
+    advise_huge_pages(&v);
+    v
+}
+
+/// The `Vec<f32>` of a fully written [`uninit_f32`] buffer.
+///
+/// # Safety
+/// Every element of `v` must have been written.
+pub unsafe fn assume_init(v: Vec<MaybeUninit<f32>>) -> Vec<f32> {
+    let mut v = std::mem::ManuallyDrop::new(v);
+    // SAFETY: MaybeUninit<f32> has f32's layout; the caller guarantees initialisation;
+    // pointer, length and capacity come from a live Vec that is not dropped.
+    unsafe { Vec::from_raw_parts(v.as_mut_ptr().cast::<f32>(), v.len(), v.capacity()) }
+}
+
 #[cfg(target_os = "linux")]
-fn advise_huge_pages(v: &[f32]) {
+fn advise_huge_pages<T>(v: &[T]) {
     let bytes = std::mem::size_of_val(v);
     if bytes < HUGE_THRESHOLD {
         return;
@@ -33,7 +57,7 @@ fn advise_huge_pages(v: &[f32]) {
 }
 
 #[cfg(not(target_os = "linux"))]
-fn advise_huge_pages(_v: &[f32]) {}
+fn advise_huge_pages<T>(_v: &[T]) {}
 
 #[cfg(test)]
 mod tests {

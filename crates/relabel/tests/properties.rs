@@ -47,6 +47,33 @@ proptest! {
     }
 
     #[test]
+    fn fused_label_all_equals_separate_passes(
+        (off, r, c, qr, qc) in dataset(),
+        shift in prop::collection::vec(-3.0f32..3.0, 3),
+    ) {
+        // Three critic rows (the data's, shifted), so κ selection picks different rows.
+        let n = r.len();
+        let q_r: Vec<f32> = shift.iter().flat_map(|s| qr.iter().map(move |v| v + s)).collect();
+        let q_c: Vec<f32> = shift.iter().flat_map(|s| qc.iter().map(move |v| v - s)).collect();
+        let rtg = returns_to_go(&r, &off).unwrap();
+        let ctg = returns_to_go(&c, &off).unwrap();
+        let first: Vec<f32> = (0..3)
+            .flat_map(|k| off[..off.len() - 1].iter().map(move |&o| k * n + o as usize))
+            .map(|i| q_c[i])
+            .collect();
+        let c0: Vec<f32> = off[..off.len() - 1].iter().map(|&o| ctg[o as usize]).collect();
+        let kappa = select_kappa(&first, 3, &c0).unwrap();
+        for mode in [Mode::Joint, Mode::Separate, Mode::RewardOnly] {
+            let want = relabel_all(&r, &c, &q_r, &q_c, 3, &off, &kappa, mode).unwrap();
+            let got = label_all(&r, &c, &q_r, &q_c, 3, &off, mode).unwrap();
+            prop_assert_eq!(&got.rtg, &rtg);
+            prop_assert_eq!(&got.ctg, &ctg);
+            prop_assert_eq!(&got.kappa, &kappa);
+            prop_assert_eq!(&got.relabeled, &want);
+        }
+    }
+
+    #[test]
     fn critics_that_never_dominate_change_nothing((off, r, c, _qr, _qc) in dataset()) {
         let n = r.len();
         let rtg = returns_to_go(&r, &off).unwrap();
