@@ -272,7 +272,7 @@ def main() -> None:
     ap.add_argument(
         "--steps", type=int, default=5, help="timed updates per configuration (median kept)"
     )
-    ap.add_argument("--batches", type=int, nargs="+", default=[256, 2048])
+    ap.add_argument("--batches", type=int, nargs="*", default=[256, 2048], help="none: skip timing")
     ap.add_argument("--compile", action="store_true", help="also time torch.compile")
     ap.add_argument("--curve-steps", type=int, default=300)
     ap.add_argument("--curve-batch", type=int, default=64)

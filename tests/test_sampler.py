@@ -113,6 +113,8 @@ def test_preallocated_buffers_give_the_same_batches():
     a = cqdt.SequenceSampler(data, 5, seed=11, window="osrl")
     b = cqdt.SequenceSampler(data, 5, seed=11, window="osrl")
     buf = b.buffers(64)
+    for arr in buf.values():  # buffers are uninitialised: every element must be written
+        arr.fill(-7 if arr.dtype == np.int64 else np.nan)
     for _ in range(3):
         want = a.sample(64)
         got = b.sample(64, out=buf)

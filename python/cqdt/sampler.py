@@ -79,19 +79,22 @@ class SequenceSampler:
     def buffers(self, batch_size: int) -> dict[str, np.ndarray]:
         """Preallocated batch arrays for `sample(..., out=...)`: reusing them skips the
         allocation (and page faults) of every batch. Only safe when the previous batch is
-        no longer in use (e.g. it was copied to the GPU or the update finished)."""
+        no longer in use (e.g. it was copied to the GPU or the update finished).
+
+        Uninitialised (`np.empty`): the Rust gather writes every element, padding included,
+        so a fresh batch costs no zero-fill pass either."""
         b, k = int(batch_size), self.context_len
         f32 = np.float32
         return {
-            "states": np.zeros((b, k, self.data.obs_dim), f32),
-            "actions": np.zeros((b, k, self.data.act_dim), f32),
-            "returns_to_go": np.zeros((b, k), f32),
-            "costs_to_go": np.zeros((b, k), f32),
-            "rewards": np.zeros((b, k), f32),
-            "costs": np.zeros((b, k), f32),
-            "timesteps": np.zeros((b, k), np.int64),
-            "mask": np.zeros((b, k), f32),
-            "episode_cost": np.zeros(b, f32),
+            "states": np.empty((b, k, self.data.obs_dim), f32),
+            "actions": np.empty((b, k, self.data.act_dim), f32),
+            "returns_to_go": np.empty((b, k), f32),
+            "costs_to_go": np.empty((b, k), f32),
+            "rewards": np.empty((b, k), f32),
+            "costs": np.empty((b, k), f32),
+            "timesteps": np.empty((b, k), np.int64),
+            "mask": np.empty((b, k), f32),
+            "episode_cost": np.empty(b, f32),
         }
 
     def sample(
