@@ -22,6 +22,18 @@ def _constant(critic: torch.nn.Module, value: float) -> None:
         last.bias.fill_(value)
 
 
+def test_thresholds_are_in_the_cost_critics_units() -> None:
+    # Q_c learns costs × cost_scale, so κ's discounted threshold must be scaled alike.
+    gamma, horizon = 0.9, 10
+    cfg = tiny_config(gamma=gamma, cost_scale=2.5)
+    plain = CPQModel([10.0, 20.0], 3, 1, horizon, tiny_config(gamma=gamma))
+    scaled = CPQModel([10.0, 20.0], 3, 1, horizon, cfg)
+    want = torch.tensor([discounted_threshold(k, gamma, horizon) for k in (10.0, 20.0)])
+    torch.testing.assert_close(plain.q_thres, want)
+    torch.testing.assert_close(scaled.q_thres, 2.5 * want)
+    torch.testing.assert_close(scaled.qc_thres, scaled.q_thres * cfg.qc_scalar)
+
+
 def test_reward_target_is_gated_by_the_cost_threshold_and_masks_only_terminals() -> None:
     gamma, horizon = 0.9, 10
     unit = discounted_threshold(1.0, gamma, horizon)

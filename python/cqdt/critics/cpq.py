@@ -57,7 +57,8 @@ class CPQModel(nn.Module):
         self.critic_c.reset_parameters()
         self.critic_r_targ = copy.deepcopy(self.critic_r).requires_grad_(False)
         self.critic_c_targ = copy.deepcopy(self.critic_c).requires_grad_(False)
-        thres = [discounted_threshold(k, cfg.gamma, episode_len) for k in kappas]
+        # The cost critic learns costs × cost_scale, so its thresholds are in those units.
+        thres = [discounted_threshold(k, cfg.gamma, episode_len) * cfg.cost_scale for k in kappas]
         self.register_buffer("kappas", torch.tensor(list(kappas), dtype=torch.float32))
         self.register_buffer("q_thres", torch.tensor(thres, dtype=torch.float32))
         self.register_buffer("qc_thres", self.q_thres * cfg.qc_scalar)
