@@ -1,11 +1,11 @@
 """Which critic-unit conversion relabels better on a pybullet task (the shipped CarCircle).
 
-Trains CPQ (cpu-small preset, OSRL penalty, 6000 updates, κ = 10/20/40) on the packaged
+Trains CPQ (cpu-small preset, OSRL penalty, 6000 updates by default, κ = 10/20/40) on the packaged
 dataset, then relabels with `units="literal"` and `units="horizon"` and prints, as JSON, how
 many steps each relabels, the mean Q_c(s_0, a_0) against the true C_0, and the mean RTG gain
 and CTG drop on trajectories that are safe at their chosen κ.
 
-    python benchmarks/units_carcircle.py [--out DIR]
+    python benchmarks/units_carcircle.py [--out DIR] [--update-steps N]
 """
 
 import argparse
@@ -22,12 +22,15 @@ from cqdt.data.dsrl import load_dsrl, shipped_dataset
 
 parser = argparse.ArgumentParser(description="critic units on CarCircle")
 parser.add_argument("--out", default="runs/units_carcircle", help="CPQ run folder")
+parser.add_argument("--update-steps", type=int, default=6000, help="CPQ updates")
 args = parser.parse_args()
 
 torch.set_num_threads(1)
 data = load_dsrl(shipped_dataset())
 t0 = time.time()
-cfg = dataclasses.replace(CPQConfig.preset("cpu-small"), penalty="osrl", update_steps=6000)
+cfg = dataclasses.replace(
+    CPQConfig.preset("cpu-small"), penalty="osrl", update_steps=args.update_steps
+)
 run = train_cpq(
     data, (10.0, 20.0, 40.0), cfg, args.out + "/cpq", episode_len=300, seed=0, quiet=True
 )

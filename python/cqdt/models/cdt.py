@@ -172,6 +172,7 @@ class CDT(nn.Module):
         h_state, h_action = self._encode(
             states, actions, returns_to_go, costs_to_go, timesteps, last_only=False
         )
+        assert h_action is not None  # only `last_only` drops it
         h = self.action_trunk(h_state)
         return self.mu(h), self.log_std(h), self.cost_head(h_action)
 
