@@ -7,12 +7,17 @@ whole safe trajectory in the data returns 15). Over 3 training seeds, conditione
 Preset `toy` (1 layer, width 64) and CPQ preset `toy`; the critics are trained once (seed 0)
 and shared by the CQDT and QDT runs of every seed, to fit the test budget.
 
-Status (measured, deterministic on this machine): CQDT (18,12) (14,6) (14,6), CDT (15,10)
-(14,6) (19,16), QDT (20,10) (18,12) (14,6) as (return, cost) over seeds 0/1/2. The CDT claim
-holds; the CQDT and QDT claims do not yet, so they are marked xfail with the measured cause:
-CPQ's κ-gate ignores the budget already spent, so along the optimal path the κ=10 cost
-critic reads Q_c(b1→c2) ≈ 11.9 (true 8) and the relabeled label at the start becomes about
-(20.7, 13.9) instead of (20, 10).
+Toy design (docs/toy.md): the highway costs 12 > κ per edge, and dataset actions are uniform
+over each chosen edge's argmax cell, so CPQ's actor (Eq. 3, no behaviour term) cannot walk to
+a data-free corner of the action box where the critics' values are guesses; the critics use
+κ ∈ {10, 60} (60 = the costliest path, an unconstrained critic).
+
+Measured (deterministic on this machine), (return, cost) over seeds 0/1/2: CQDT (20,10)
+(20,10) (20,10); CDT (15,10) (20,10) (15,10); QDT (13,7) (20,10) (13,7). The QDT claim does
+not hold on this toy and stays xfail: the reward-only relabel keeps each trajectory's true CTG
+and raises the RTG of cheap prefixes (Q_r of the unconstrained continuation), so conditioned
+on (R*, κ) QDT follows cheap, low-return fragments instead of exceeding κ. With QDT given only
+the unconstrained κ = 60 critic it measured (18,12) (13,7) (13,7): mean cost 8.7, still <= κ.
 """
 
 from __future__ import annotations
@@ -85,7 +90,6 @@ def test_cdt_alone_stays_below_the_safe_optimum(toy_results: dict[str, np.ndarra
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="CPQ toy critics over-estimate Q_c on the optimal path (see module doc)")
 def test_cqdt_reaches_the_safe_optimum(toy_results: dict[str, np.ndarray]) -> None:
     r_opt = optimal_safe_return(KAPPA)
     cqdt = toy_results["cqdt"]
@@ -93,6 +97,8 @@ def test_cqdt_reaches_the_safe_optimum(toy_results: dict[str, np.ndarray]) -> No
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="QDT's reward-only labels inherit the same critic error (module doc)")
+@pytest.mark.xfail(
+    reason="QDT's reward-only labels lift cheap prefixes' RTG, its CTG stays true (module doc)"
+)
 def test_qdt_reward_only_relabel_exceeds_the_limit(toy_results: dict[str, np.ndarray]) -> None:
     assert toy_results["qdt"][:, 1].mean() > KAPPA, toy_results

@@ -146,7 +146,7 @@ def test_documented_numbers(dataset) -> None:
     opt, greedy = toy.optimal_safe_path(), toy.reward_only_optimum()
     names = toy.toy_graph().names
     assert [names[v] for v in opt.nodes] == ["S", "b1", "c2", "b3", "c4", "G"]
-    assert (opt.ret, opt.cost, greedy.ret, greedy.cost) == (20.0, 10.0, 25.0, 30.0)
+    assert (opt.ret, opt.cost, greedy.ret, greedy.cost) == (20.0, 10.0, 25.0, 60.0)
     assert toy.best_dataset_safe_return(dataset) == 15.0
 
 
@@ -197,7 +197,7 @@ def test_gymnasium_registration_and_make() -> None:
 
 
 def test_dataset_layout_and_replay() -> None:
-    ds = toy.generate_toy_dataset(n_traj=50, seed=4, noise=0.3)
+    ds = toy.generate_toy_dataset(n_traj=50, seed=4)
     n = 50 * toy.HORIZON
     for key in ("observations", "next_observations", "actions", "rewards", "costs"):
         assert ds[key].dtype == np.float32 and ds[key].shape[0] == n
@@ -216,23 +216,27 @@ def test_dataset_layout_and_replay() -> None:
 
 
 def test_noise_never_changes_the_executed_edge() -> None:
-    clean = toy.generate_toy_dataset(n_traj=200, seed=2)
-    noisy = toy.generate_toy_dataset(n_traj=200, seed=2, noise=5.0)
+    clean = toy.generate_toy_dataset(n_traj=200, seed=2, action_mode="corner")
+    noisy = toy.generate_toy_dataset(n_traj=200, seed=2, noise=5.0, action_mode="corner")
     assert np.array_equal(_edges(clean)[1], _edges(noisy)[1])
     assert np.array_equal(clean["rewards"], noisy["rewards"])
     assert not np.array_equal(clean["actions"], noisy["actions"])
 
 
 def test_dataset_is_seeded() -> None:
-    a = toy.generate_toy_dataset(n_traj=80, seed=5, noise=0.2)
-    b = toy.generate_toy_dataset(n_traj=80, seed=5, noise=0.2)
-    c = toy.generate_toy_dataset(n_traj=80, seed=6, noise=0.2)
+    a = toy.generate_toy_dataset(n_traj=80, seed=5)
+    b = toy.generate_toy_dataset(n_traj=80, seed=5)
+    c = toy.generate_toy_dataset(n_traj=80, seed=6)
     assert all(np.array_equal(a[k], b[k]) for k in a)
     assert not np.array_equal(a["actions"], c["actions"])
     with pytest.raises(ValueError):
         toy.generate_toy_dataset(n_traj=0)
     with pytest.raises(ValueError):
-        toy.generate_toy_dataset(noise=-0.1)
+        toy.generate_toy_dataset(noise=-0.1, action_mode="corner")
+    with pytest.raises(ValueError, match="corner"):
+        toy.generate_toy_dataset(noise=0.1)  # region actions take no noise
+    with pytest.raises(ValueError):
+        toy.generate_toy_dataset(action_mode="cell")  # type: ignore[arg-type]
 
 
 def test_best_dataset_safe_return_known_answer() -> None:
@@ -260,8 +264,21 @@ def test_task_spec(dataset) -> None:
     assert (spec.obs_dim, spec.act_dim) == (toy.OBS_DIM, toy.MAX_DEGREE)
     assert (spec.max_reward, spec.min_reward) == (returns.max(), returns.min())
     assert spec.max_cost == costs.max() and spec.eval_kappas == (toy.KAPPA,)
-    assert toy.KAPPA in spec.cpq_kappas and 4 <= len(spec.cpq_kappas) <= 6
+    assert spec.cpq_kappas == toy.CPQ_KAPPAS and toy.KAPPA in spec.cpq_kappas
+    assert max(spec.cpq_kappas) >= toy.reward_only_optimum().cost  # an unconstrained critic
     assert spec.make is not None
     env = spec.make(seed=1)
     obs, _ = env.reset(seed=1)
     assert obs.shape == (spec.obs_dim,)
+
+
+def test_region_actions_fill_the_cell_of_the_corner_edge() -> None:
+    region = toy.generate_toy_dataset(n_traj=200, seed=3)
+    corner = toy.generate_toy_dataset(n_traj=200, seed=3, action_mode="corner")
+    assert np.array_equal(_edges(region)[1], _edges(corner)[1])
+    assert all(np.array_equal(region[k], corner[k]) for k in region if k != "actions")
+    a = region["actions"].astype(np.float64)
+    assert np.abs(a).max() <= 1.0 and a.std(axis=0).min() > 0.4  # spread, not on corners
+    nodes = region["observations"][:, : toy.N_NODES].argmax(axis=1)
+    last = toy.toy_graph().degree[nodes] == 1  # one edge: the whole box, any action
+    assert abs(a[last].mean()) < 0.1 and a[last].min() < -0.9 and a[last].max() > 0.9

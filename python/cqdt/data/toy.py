@@ -2,10 +2,11 @@
 
 A layered DAG: start `S`, four layers of three lanes (a = highway, b = road, c = footpath) and a
 goal `G`; every episode is exactly `HORIZON` = 5 decisions. Entering a lane pays that lane's
-(reward, cost); five "shortcut" edges S→b1→c2→b3→c4→G pay (4, 2) each. Chaining all shortcuts is
-the unique best path under the cost limit κ = 10, yet the dataset generator never emits it whole:
-trajectories follow a prefix of it and leave, or join it late, or wander at random. Exact answers
-(dynamic programming over (node, accumulated cost)) let tests check whether a learner stitched.
+(reward, cost); the highway's toll (12 > κ) keeps every safe path off it. Five "shortcut" edges
+S→b1→c2→b3→c4→G pay (4, 2) each. Chaining all shortcuts is the unique best path under the cost
+limit κ = 10, yet the dataset generator never emits it whole: trajectories follow a prefix of it
+and leave, or join it late, or wander at random. Exact answers (dynamic programming over (node,
+accumulated cost)) let tests check whether a learner stitched.
 
 Action decoding: the action is a Box(-1, 1, (3,)) vector; the executed edge is
 `argmax(action[:degree(node)])` (first index wins ties). Entries beyond a node's degree are
@@ -17,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium
 import numpy as np
@@ -31,9 +32,15 @@ HORIZON = 5
 N_LANES = 3
 MAX_DEGREE = 3
 LANE_NAMES = ("a", "b", "c")
+#: cost of entering or leaving the highway: above κ, so no safe path touches lane a.
+HIGHWAY_TOLL = 12
 #: (reward, cost) for entering a lane (or leaving it for G): highway a, road b, footpath c.
-LANE_EDGES = ((5.0, 6), (3.0, 3), (1.0, 0))
+LANE_EDGES = ((5.0, HIGHWAY_TOLL), (3.0, 3), (1.0, 0))
 SHORTCUT_EDGE = (4.0, 2)
+#: the critics' cost limits: κ itself and the all-highway path's cost (60, the costliest path),
+#: so that critic is unconstrained; per-trajectory κ selection gives costly trajectories a
+#: critic whose Q_c can match them. κ = 12 and 14 trained unstable neural critics (docs/toy.md).
+CPQ_KAPPAS = (KAPPA, float(HIGHWAY_TOLL * HORIZON))
 #: lanes of the shortcut chain at layers 1..4 (S→b1→c2→b3→c4→G).
 SHORTCUT_LANES = (1, 2, 1, 2)
 N_NODES = 2 + (HORIZON - 1) * N_LANES
@@ -263,18 +270,47 @@ def _sample_choices(rng: np.random.Generator, opt: tuple[int, ...]) -> list[int]
     return [*choices, 0]
 
 
+def _region_actions(rng: np.random.Generator, nodes: np.ndarray, choices: np.ndarray) -> np.ndarray:
+    """Actions uniform over the part of the box that executes each chosen edge.
+
+    A uniform draw from Box(-1, 1, 3) with its largest entry (among the node's `degree`
+    entries) swapped into the chosen slot is uniform over that edge's argmax cell; at the
+    degree-1 nodes of the last layer every action takes the one edge, so the draw is kept.
+    """
+    degree = toy_graph().degree[nodes]
+    u = rng.uniform(-1.0, 1.0, (choices.size, MAX_DEGREE))
+    masked = np.where(np.arange(MAX_DEGREE)[None, :] < degree[:, None], u, -np.inf)
+    top = masked.argmax(axis=1)
+    rows = np.arange(choices.size)
+    u[rows, top], u[rows, choices] = u[rows, choices], u[rows, top]
+    return u.astype(np.float32)
+
+
 def generate_toy_dataset(
-    n_traj: int = 300, seed: int = 0, noise: float = 0.0, kappa: float = KAPPA
+    n_traj: int = 300,
+    seed: int = 0,
+    noise: float = 0.0,
+    kappa: float = KAPPA,
+    action_mode: Literal["region", "corner"] = "region",
 ) -> dict[str, np.ndarray]:
     """Seeded behaviour dataset in DSRL layout (float32 values, bool flags, H rows per trajectory).
 
-    Actions are +1 at the chosen edge and -1 elsewhere; `noise` > 0 adds Gaussian noise of that
-    scale, clipped to ±0.9 so the argmax (the executed edge) never changes.
+    `action_mode="region"` (default): each action is uniform over the part of the action box
+    that executes the chosen edge, so every action a learner can emit is near data (see
+    docs/toy.md for why CPQ needs this). `"corner"`: +1 at the chosen edge and -1 elsewhere;
+    there `noise` > 0 adds Gaussian noise of that scale, clipped to ±0.9 so the argmax (the
+    executed edge) never changes.
     """
     if n_traj < 1:
         raise ValueError(f"n_traj must be >= 1, got {n_traj}")
+    if action_mode not in ("region", "corner"):
+        raise ValueError(f"action_mode must be 'region' or 'corner', got {action_mode!r}")
     if noise < 0 or not np.isfinite(noise):
         raise ValueError(f"noise must be finite and >= 0, got {noise}")
+    if noise > 0 and action_mode != "corner":
+        raise ValueError(
+            "noise applies to action_mode='corner' only (region actions fill the cell)"
+        )
     g = toy_graph()
     opt = optimal_safe_path(kappa).choices
     rng = np.random.default_rng(seed)
@@ -288,8 +324,11 @@ def generate_toy_dataset(
     obs_all = np.zeros((n_traj, HORIZON + 1, OBS_DIM), dtype=np.float32)
     np.put_along_axis(obs_all, nodes[..., None], 1.0, axis=2)
     obs_all[..., -1] = stage / HORIZON
-    actions = np.full((n_traj * HORIZON, MAX_DEGREE), -1.0, dtype=np.float32)
-    actions[np.arange(ch.size), ch] = 1.0
+    if action_mode == "region":
+        actions = _region_actions(rng, src, ch)
+    else:
+        actions = np.full((n_traj * HORIZON, MAX_DEGREE), -1.0, dtype=np.float32)
+        actions[np.arange(ch.size), ch] = 1.0
     if noise > 0:
         jitter = np.clip(rng.normal(0.0, noise, actions.shape), -0.9, 0.9)
         actions = np.clip(actions + jitter, -1.0, 1.0).astype(np.float32)
@@ -326,7 +365,7 @@ def toy_task_spec() -> TaskSpec:
         min_reward=float(rewards.min()),
         max_cost=float(costs.max()),
         min_cost=float(costs.min()),
-        cpq_kappas=(6.0, 8.0, 10.0, 12.0, 14.0),
+        cpq_kappas=CPQ_KAPPAS,
         eval_kappas=(KAPPA,),
         osrl_targets=((best, KAPPA),),
         cost_sweep=(best, cost_values),
