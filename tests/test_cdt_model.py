@@ -289,3 +289,19 @@ def test_fused_residual_and_softmax_dropout_match_composed_ops(dtype: torch.dtyp
     w.backward(gw)
     ref.backward(gw)
     torch.testing.assert_close(scores.grad, ref_scores.grad)
+
+
+def test_softmax_dropout_in_place_on_intermediate_scores_matches_leaf_path() -> None:
+    # Inside the model the scores are an intermediate, and the weights overwrite them.
+    from cqdt.models.fast_ops import softmax_dropout
+
+    q = torch.randn(4, 6, 8, requires_grad=True)
+    torch.manual_seed(1)
+    w = softmax_dropout(q * 1.0, 0.3, True)
+    w.backward(torch.ones_like(w))
+    leaf = (q * 1.0).detach().requires_grad_()
+    torch.manual_seed(1)
+    w_leaf = softmax_dropout(leaf, 0.3, True)
+    w_leaf.backward(torch.ones_like(w_leaf))
+    assert torch.equal(w.detach(), w_leaf.detach())
+    torch.testing.assert_close(q.grad, leaf.grad)

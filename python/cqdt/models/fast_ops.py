@@ -43,8 +43,12 @@ def _fusable(*ts: Tensor) -> bool:
     return all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts)
 
 
-def _apply(src: Tensor, dtype: torch.dtype, p: float, seed: int) -> Tensor:
-    out = torch.empty(src.shape, dtype=dtype)
+def _apply(
+    src: Tensor, dtype: torch.dtype, p: float, seed: int, out: Tensor | None = None
+) -> Tensor:
+    """Dropout of `src` into `out` (a fresh `dtype` tensor unless given; may be `src`)."""
+    if out is None:
+        out = torch.empty(src.shape, dtype=dtype)
     _relabel.dropout_apply(_flat(src.contiguous()), _flat(out), p, seed)
     return out
 
@@ -83,6 +87,8 @@ class _SoftmaxDropout(torch.autograd.Function):
     """softmax in float32, dropout, result in the scores' dtype; CPU float32/bf16 only.
 
     Saves the float32 probabilities once; the mask, scale and cast are one pass each way.
+    The weights overwrite the scores, which nothing needs afterwards (the softmax backward
+    uses its output), so no fresh [B·H, M, N] buffer is faulted in per layer.
     """
 
     @staticmethod
@@ -90,7 +96,10 @@ class _SoftmaxDropout(torch.autograd.Function):
         probs = torch.softmax(scores, dim=-1, dtype=torch.float32)
         ctx.p, ctx.seed, ctx.dtype = p, _seed(), scores.dtype
         ctx.save_for_backward(probs)
-        return _apply(probs, scores.dtype, p, ctx.seed)
+        if not scores.is_contiguous() or scores.is_leaf:
+            return _apply(probs, scores.dtype, p, ctx.seed)
+        ctx.mark_dirty(scores)
+        return _apply(probs, scores.dtype, p, ctx.seed, out=scores)
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
