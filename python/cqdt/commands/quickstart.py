@@ -23,7 +23,7 @@ PARTS: dict[str, dict[str, Any]] = {
     "carcircle": {
         "task": "CarCircle",
         "preset": "cpu-small",
-        "overrides": {"cpq_preset": "quickstart", "update_steps": 1000},
+        "overrides": {"cpq_preset": "quickstart", "update_steps": 4000},
         "sweep": (5.0, 10.0, 20.0, 40.0, 70.0),
     },
 }
