@@ -239,16 +239,7 @@ pub fn label_all(
     check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
     let n = rewards.len();
     let n_traj = offsets.len() - 1;
-    // C_0 as the backward pass will compute it (same f32 order), for κ selection.
-    let c0: Vec<f32> = offsets
-        .par_windows(2)
-        .map(|w| {
-            costs[w[0] as usize..w[1] as usize]
-                .iter()
-                .rev()
-                .fold(0.0f32, |acc, &v| acc + v)
-        })
-        .collect();
+    let c0 = cost_totals(costs, offsets);
     let mut first = vec![0.0f32; m * n_traj];
     for k in 0..m {
         for j in 0..n_traj {
@@ -304,6 +295,41 @@ pub fn label_all(
             changed,
         },
     })
+}
+
+/// C_0 of every trajectory, summed back to front in f32 exactly as the label pass sums it
+/// (so κ selection sees the CTG the labels start from). A sum is one dependency chain, so
+/// four trajectories are summed side by side over their common length, then finished.
+fn cost_totals(costs: &[f32], offsets: &[i64]) -> Vec<f32> {
+    const W: usize = 4;
+    let mut c0 = vec![0.0f32; offsets.len() - 1];
+    c0.par_chunks_mut(W).enumerate().for_each(|(g, out)| {
+        let first = g * W;
+        let spans: Vec<&[f32]> = (first..first + out.len())
+            .map(|j| &costs[offsets[j] as usize..offsets[j + 1] as usize])
+            .collect();
+        if let [a, b, c, d] = spans[..] {
+            let common = a.len().min(b.len()).min(c.len()).min(d.len());
+            let mut acc = [0.0f32; W];
+            for k in 1..=common {
+                acc[0] += a[a.len() - k];
+                acc[1] += b[b.len() - k];
+                acc[2] += c[c.len() - k];
+                acc[3] += d[d.len() - k];
+            }
+            for ((o, span), mut v) in out.iter_mut().zip(&spans).zip(acc) {
+                for &x in span[..span.len() - common].iter().rev() {
+                    v += x;
+                }
+                *o = v;
+            }
+        } else {
+            for (o, span) in out.iter_mut().zip(&spans) {
+                *o = span.iter().rev().fold(0.0f32, |acc, &v| acc + v);
+            }
+        }
+    });
+    c0
 }
 
 /// One trajectory's inputs (critic row already chosen) and its four label outputs.
@@ -407,4 +433,30 @@ pub fn select_kappa(q_c_first: &[f32], m: usize, cost_returns: &[f32]) -> Result
             best as i64
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episodes::returns_to_go;
+
+    #[test]
+    fn cost_totals_equal_the_suffix_sums_bit_for_bit() {
+        // Uneven lengths, 1..=13, over groups of four and a remainder group.
+        let lens: Vec<usize> = (0..23).map(|j| 1 + (j * 7) % 13).collect();
+        let mut offsets = vec![0i64];
+        for l in &lens {
+            offsets.push(offsets.last().unwrap() + *l as i64);
+        }
+        let n = *offsets.last().unwrap() as usize;
+        let costs: Vec<f32> = (0..n)
+            .map(|i| ((i * 37) % 11) as f32 * 0.1 + 1e-3)
+            .collect();
+        let ctg = returns_to_go(&costs, &offsets).unwrap();
+        let want: Vec<f32> = offsets[..lens.len()]
+            .iter()
+            .map(|&o| ctg[o as usize])
+            .collect();
+        assert_eq!(cost_totals(&costs, &offsets), want);
+    }
 }
