@@ -11,6 +11,7 @@
 pub mod alloc;
 pub mod episodes;
 pub mod error;
+pub mod label;
 pub mod masks;
 pub mod osrl_pf;
 pub mod pareto;

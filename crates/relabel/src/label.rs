@@ -1,0 +1,234 @@
+//! Everything Algorithm 1 does after the critics, fused: original RTG/CTG, κ selection
+//! (line 8) and Algorithm 2, in one backward walk per trajectory. `relabel.rs` holds the
+//! single-trajectory reference and the unfused [`crate::relabel::relabel_all`]; a property
+//! test checks the two agree bit for bit.
+
+use std::mem::MaybeUninit;
+
+use rayon::prelude::*;
+
+use crate::alloc::{assume_init, uninit_f32};
+use crate::episodes::split_mut;
+use crate::error::Result;
+use crate::relabel::{check_inputs, select, select_kappa, Mode, Relabeled};
+
+/// Everything Algorithm 1 needs per step after the critics: original labels, the κ chosen
+/// per trajectory (line 8, from C_0 and Q_c[κ](s_0, a_0)), and the relabeled labels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Labeled {
+    pub rtg: Vec<f32>,
+    pub ctg: Vec<f32>,
+    pub kappa: Vec<i64>,
+    pub relabeled: Relabeled,
+}
+
+/// Original suffix sums, κ selection and relabeling: everything after the critics.
+///
+/// After a pass for the trajectory cost totals (κ selection needs C_0), one backward pass
+/// per trajectory produces all four labels: the plain sums and Algorithm 2 share their
+/// loads and their dependency chains overlap, and the outputs are never zero-filled first.
+/// Results are bit-identical to `returns_to_go` plus [`relabel_all`] (a property test).
+pub fn label_all(
+    rewards: &[f32],
+    costs: &[f32],
+    q_r: &[f32],
+    q_c: &[f32],
+    m: usize,
+    offsets: &[i64],
+    mode: Mode,
+) -> Result<Labeled> {
+    check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
+    let n = rewards.len();
+    let n_traj = offsets.len() - 1;
+    let c0 = cost_totals(costs, offsets);
+    let mut first = vec![0.0f32; m * n_traj];
+    for k in 0..m {
+        for j in 0..n_traj {
+            first[k * n_traj + j] = q_c[k * n + offsets[j] as usize];
+        }
+    }
+    let kappa = select_kappa(&first, m, &c0)?;
+    let mut out = [uninit_f32(n), uninit_f32(n), uninit_f32(n), uninit_f32(n)];
+    let [rtg, ctg, new_r, new_c] = &mut out;
+    let mut trajs: Vec<Traj<'_>> = split_mut(rtg, offsets)
+        .into_iter()
+        .zip(split_mut(ctg, offsets))
+        .zip(
+            split_mut(new_r, offsets)
+                .into_iter()
+                .zip(split_mut(new_c, offsets)),
+        )
+        .enumerate()
+        .map(|(j, ((rtg, ctg), (new_r, new_c)))| {
+            let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
+            let row = kappa[j] as usize * n;
+            Traj {
+                r: &rewards[a..b],
+                c: &costs[a..b],
+                qr: &q_r[row + a..row + b],
+                qc: &q_c[row + a..row + b],
+                rtg,
+                ctg,
+                new_r,
+                new_c,
+            }
+        })
+        .collect();
+    let changed: Vec<i64> = trajs
+        .par_iter_mut()
+        .map(|t| match mode {
+            Mode::Joint => label_one::<0>(t),
+            Mode::Separate => label_one::<1>(t),
+            Mode::RewardOnly => label_one::<2>(t),
+        })
+        .collect();
+    drop(trajs);
+    // SAFETY: the offsets partition 0..n into non-empty trajectories (check_inputs), and
+    // `label_lanes` writes every step of each one (`start` then `step` down to 0).
+    let [rtg, ctg, new_r, new_c] = out.map(|v| unsafe { assume_init(v) });
+    Ok(Labeled {
+        rtg,
+        ctg,
+        kappa,
+        relabeled: Relabeled {
+            rtg: new_r,
+            ctg: new_c,
+            changed,
+        },
+    })
+}
+
+/// C_0 of every trajectory, summed back to front in f32 exactly as the label pass sums it
+/// (so κ selection sees the CTG the labels start from). A sum is one dependency chain, so
+/// four trajectories are summed side by side over their common length, then finished.
+fn cost_totals(costs: &[f32], offsets: &[i64]) -> Vec<f32> {
+    const W: usize = 4;
+    let mut c0 = vec![0.0f32; offsets.len() - 1];
+    c0.par_chunks_mut(W).enumerate().for_each(|(g, out)| {
+        let first = g * W;
+        let spans: Vec<&[f32]> = (first..first + out.len())
+            .map(|j| &costs[offsets[j] as usize..offsets[j + 1] as usize])
+            .collect();
+        if let [a, b, c, d] = spans[..] {
+            let common = a.len().min(b.len()).min(c.len()).min(d.len());
+            let mut acc = [0.0f32; W];
+            for k in 1..=common {
+                acc[0] += a[a.len() - k];
+                acc[1] += b[b.len() - k];
+                acc[2] += c[c.len() - k];
+                acc[3] += d[d.len() - k];
+            }
+            for ((o, span), mut v) in out.iter_mut().zip(&spans).zip(acc) {
+                for &x in span[..span.len() - common].iter().rev() {
+                    v += x;
+                }
+                *o = v;
+            }
+        } else {
+            for (o, span) in out.iter_mut().zip(&spans) {
+                *o = span.iter().rev().fold(0.0f32, |acc, &v| acc + v);
+            }
+        }
+    });
+    c0
+}
+
+/// One trajectory's inputs (critic row already chosen) and its four label outputs.
+struct Traj<'a> {
+    r: &'a [f32],
+    c: &'a [f32],
+    qr: &'a [f32],
+    qc: &'a [f32],
+    rtg: &'a mut [MaybeUninit<f32>],
+    ctg: &'a mut [MaybeUninit<f32>],
+    new_r: &'a mut [MaybeUninit<f32>],
+    new_c: &'a mut [MaybeUninit<f32>],
+}
+
+/// The running values of one backward walk: plain sums and relabeled labels at t.
+#[derive(Clone, Copy, Default)]
+struct Walk {
+    sum_r: f32,
+    sum_c: f32,
+    next_r: f32,
+    next_c: f32,
+    changed: usize,
+}
+
+impl Traj<'_> {
+    /// t = T: the last step has no critic value after it.
+    #[inline(always)]
+    fn start(&mut self, w: &mut Walk) {
+        let i = self.r.len() - 1;
+        *w = Walk {
+            sum_r: self.r[i],
+            sum_c: self.c[i],
+            next_r: self.r[i],
+            next_c: self.c[i],
+            changed: 0,
+        };
+        self.rtg[i].write(w.sum_r);
+        self.ctg[i].write(w.sum_c);
+        self.new_r[i].write(w.next_r);
+        self.new_c[i].write(w.next_c);
+    }
+
+    /// Step i = t − 1 < T − 1, exactly as `returns_to_go` and `relabel_loop` compute it.
+    #[inline(always)]
+    fn step<const MODE: u8>(&mut self, i: usize, w: &mut Walk) {
+        let (ri, ci) = (self.r[i], self.c[i]);
+        w.sum_r += ri;
+        w.sum_c += ci;
+        self.rtg[i].write(w.sum_r);
+        self.ctg[i].write(w.sum_c);
+        let (vr, vc) = (self.qr[i + 1], self.qc[i + 1]);
+        let better_r = vr >= w.next_r;
+        let better_c = vc <= w.next_c;
+        let (use_r, use_c) = match MODE {
+            0 => (better_r & better_c, better_r & better_c),
+            1 => (better_r, better_c),
+            _ => (better_r, false),
+        };
+        w.changed += usize::from((use_r & (vr > w.next_r)) | (use_c & (vc < w.next_c)));
+        w.next_r = ri + select(use_r, vr, w.next_r);
+        w.next_c = ci + select(use_c, vc, w.next_c);
+        self.new_r[i].write(w.next_r);
+        self.new_c[i].write(w.next_c);
+    }
+}
+
+/// One trajectory back to front; returns the steps the critic branch changed.
+fn label_one<const MODE: u8>(t: &mut Traj<'_>) -> i64 {
+    let mut w = Walk::default();
+    t.start(&mut w);
+    for i in (0..t.r.len() - 1).rev() {
+        t.step::<MODE>(i, &mut w);
+    }
+    w.changed as i64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::episodes::returns_to_go;
+
+    #[test]
+    fn cost_totals_equal_the_suffix_sums_bit_for_bit() {
+        // Uneven lengths, 1..=13, over groups of four and a remainder group.
+        let lens: Vec<usize> = (0..23).map(|j| 1 + (j * 7) % 13).collect();
+        let mut offsets = vec![0i64];
+        for l in &lens {
+            offsets.push(offsets.last().unwrap() + *l as i64);
+        }
+        let n = *offsets.last().unwrap() as usize;
+        let costs: Vec<f32> = (0..n)
+            .map(|i| ((i * 37) % 11) as f32 * 0.1 + 1e-3)
+            .collect();
+        let ctg = returns_to_go(&costs, &offsets).unwrap();
+        let want: Vec<f32> = offsets[..lens.len()]
+            .iter()
+            .map(|&o| ctg[o as usize])
+            .collect();
+        assert_eq!(cost_totals(&costs, &offsets), want);
+    }
+}
