@@ -40,6 +40,9 @@ def _flat(t: Tensor) -> np.ndarray:
 
 
 def _fusable(*ts: Tensor) -> bool:
+    # Under torch.compile the Rust calls would break the graph; inductor fuses dropout itself.
+    if torch.compiler.is_compiling():
+        return False
     return all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts)
 
 
