@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use crate::alloc::{assume_init, uninit_f32};
 use crate::episodes::split_mut;
 use crate::error::Result;
-use crate::relabel::{check_inputs, select, select_kappa, Mode, Relabeled};
+use crate::relabel::{check_inputs, relabel_step, select_kappa, Mode, Relabeled};
 
 /// Everything Algorithm 1 needs per step after the critics: original labels, the κ chosen
 /// per trajectory (line 8, from C_0 and Q_c[κ](s_0, a_0)), and the relabeled labels.
@@ -181,17 +181,10 @@ impl Traj<'_> {
         w.sum_c += ci;
         self.rtg[i].write(w.sum_r);
         self.ctg[i].write(w.sum_c);
-        let (vr, vc) = (self.qr[i + 1], self.qc[i + 1]);
-        let better_r = vr >= w.next_r;
-        let better_c = vc <= w.next_c;
-        let (use_r, use_c) = match MODE {
-            0 => (better_r & better_c, better_r & better_c),
-            1 => (better_r, better_c),
-            _ => (better_r, false),
-        };
-        w.changed += usize::from((use_r & (vr > w.next_r)) | (use_c & (vc < w.next_c)));
-        w.next_r = ri + select(use_r, vr, w.next_r);
-        w.next_c = ci + select(use_c, vc, w.next_c);
+        let (new_r, new_c, hit) =
+            relabel_step::<MODE>(ri, ci, self.qr[i + 1], self.qc[i + 1], w.next_r, w.next_c);
+        w.changed += usize::from(hit);
+        (w.next_r, w.next_c) = (new_r, new_c);
         self.new_r[i].write(w.next_r);
         self.new_c[i].write(w.next_c);
     }

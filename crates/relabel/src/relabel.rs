@@ -60,9 +60,36 @@ pub fn relabel_trajectory(
 /// would mispredict about half the time; this keeps the loop on its dependency chain
 /// (measured 5x faster than the branchy form on noisy critics).
 #[inline(always)]
-pub(crate) fn select(cond: bool, a: f32, b: f32) -> f32 {
+fn select(cond: bool, a: f32, b: f32) -> f32 {
     let m = u32::from(cond).wrapping_neg();
     f32::from_bits((a.to_bits() & m) | (b.to_bits() & !m))
+}
+
+/// One step of Algorithm 2 for `Mode` number `MODE` (0 joint, 1 separate, 2 reward-only):
+/// from the labels at t (`next_*`), the step's reward and cost at t − 1 and the critic
+/// values at s_t, the labels at t − 1 and whether the critic branch changed them.
+#[inline(always)]
+pub(crate) fn relabel_step<const MODE: u8>(
+    r: f32,
+    c: f32,
+    vr: f32,
+    vc: f32,
+    next_r: f32,
+    next_c: f32,
+) -> (f32, f32, bool) {
+    let better_r = vr >= next_r;
+    let better_c = vc <= next_c;
+    let (use_r, use_c) = match MODE {
+        0 => (better_r & better_c, better_r & better_c),
+        1 => (better_r, better_c),
+        _ => (better_r, false),
+    };
+    let changed = (use_r & (vr > next_r)) | (use_c & (vc < next_c));
+    (
+        r + select(use_r, vr, next_r),
+        c + select(use_c, vc, next_c),
+        changed,
+    )
 }
 
 #[inline(always)]
@@ -87,17 +114,9 @@ fn relabel_loop<const MODE: u8>(
     let mut changed = 0usize;
     for i in (0..t_len - 1).rev() {
         // i = t − 1; the critic values are those at s_t, t = i + 1.
-        let (vr, vc) = (qr[i + 1], qc[i + 1]);
-        let better_r = vr >= next_r;
-        let better_c = vc <= next_c;
-        let (use_r, use_c) = match MODE {
-            0 => (better_r & better_c, better_r & better_c),
-            1 => (better_r, better_c),
-            _ => (better_r, false),
-        };
-        let new_r = r[i] + select(use_r, vr, next_r);
-        let new_c = c[i] + select(use_c, vc, next_c);
-        changed += usize::from((use_r & (vr > next_r)) | (use_c & (vc < next_c)));
+        let (new_r, new_c, hit) =
+            relabel_step::<MODE>(r[i], c[i], qr[i + 1], qc[i + 1], next_r, next_c);
+        changed += usize::from(hit);
         out_r[i] = new_r;
         out_c[i] = new_c;
         next_r = new_r;

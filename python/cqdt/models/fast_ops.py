@@ -47,12 +47,19 @@ def _fusable(*ts: Tensor) -> bool:
 
 
 def _apply(
-    src: Tensor, dtype: torch.dtype, p: float, seed: int, out: Tensor | None = None
+    src: Tensor,
+    dtype: torch.dtype,
+    p: float,
+    seed: int,
+    out: Tensor | None = None,
+    residual: Tensor | None = None,
 ) -> Tensor:
-    """Dropout of `src` into `out` (a fresh `dtype` tensor unless given; may be `src`)."""
+    """Dropout of `src` (plus float32 `residual`) into `out`: a fresh `dtype` tensor unless
+    given (it may be `src`)."""
     if out is None:
         out = torch.empty(src.shape, dtype=dtype)
-    _relabel.dropout_apply(_flat(src.contiguous()), _flat(out), p, seed)
+    res = None if residual is None else _flat(residual.contiguous())
+    _relabel.dropout_apply(_flat(src.contiguous()), _flat(out), p, seed, residual=res)
     return out
 
 
@@ -75,11 +82,7 @@ class _ResidualDropout(torch.autograd.Function):
     @staticmethod
     def forward(ctx: Any, x: Tensor, h: Tensor, p: float) -> Tensor:
         ctx.p, ctx.seed, ctx.dtype = p, _seed(), h.dtype
-        out = torch.empty(x.shape, dtype=torch.float32)
-        _relabel.dropout_apply(
-            _flat(h.contiguous()), _flat(out), p, ctx.seed, residual=_flat(x.contiguous())
-        )
-        return out
+        return _apply(h, torch.float32, p, ctx.seed, residual=x)
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, Tensor, None]:
