@@ -97,6 +97,18 @@ def test_input_transforms() -> None:
     assert model.scale_inputs(torch.tensor([1.0]), torch.tensor([7.0]))[1].item() == 7.0
 
 
+def test_cost_blind_model_ignores_the_ctg_and_the_default_does_not() -> None:
+    """QDT's DT (`condition_on_cost=False`) must give the same outputs for any CTG."""
+    t = _tensors(_batch())
+    other = dict(t, costs_to_go=t["costs_to_go"] * 3.0 + 7.0)
+    for blind in (True, False):
+        torch.manual_seed(0)
+        model = CDT(8, 2, condition_on_cost=not blind).eval()
+        pairs = zip(_fwd(model, t), _fwd(model, other), strict=True)
+        same = all(torch.equal(x, y) for x, y in pairs)
+        assert same == blind
+
+
 def test_gaussian_terms_match_torch_normal() -> None:
     mu, log_std, a = torch.randn(5, 3), torch.randn(5, 3) * 0.5, torch.randn(5, 3)
     ll, ent = gaussian_terms(mu, log_std, a)

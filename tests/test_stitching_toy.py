@@ -3,21 +3,19 @@
 The dataset holds only fragments of the best safe path (R* = 20 at cost 10 = κ; the best
 whole safe trajectory in the data returns 15). Over 3 training seeds, conditioned on
 (R*, κ): CQDT (CPQ critics → joint relabel → PF) reaches >= 95% of the optimum with cost
-<= κ; CDT (no relabel) stays below that; QDT (reward-only relabel) exceeds κ.
+<= κ; CDT (no relabel) stays below that; QDT (Yamagata et al. 2023: reward-only relabel by
+an unconstrained critic, a DT that never reads the CTG) exceeds κ on average.
 Preset `toy` (1 layer, width 64) and CPQ preset `toy`; the critics are trained once (seed 0)
-and shared by the CQDT and QDT runs of every seed, to fit the test budget.
+and shared by the CQDT and QDT runs of every seed, to fit the test budget. QDT takes the
+bank's κ = 60 critic, which is unconstrained (60 is the costliest path).
 
 Toy design (docs/toy.md): the highway costs 12 > κ per edge, and dataset actions are uniform
 over each chosen edge's argmax cell, so CPQ's actor (Eq. 3, no behaviour term) cannot walk to
 a data-free corner of the action box where the critics' values are guesses; the critics use
-κ ∈ {10, 60} (60 = the costliest path, an unconstrained critic).
+κ ∈ {10, 60}.
 
 Measured (deterministic on this machine), (return, cost) over seeds 0/1/2: CQDT (20,10)
-(20,10) (20,10); CDT (15,10) (20,10) (15,10); QDT (13,7) (20,10) (13,7). The QDT claim does
-not hold on this toy and stays xfail: the reward-only relabel keeps each trajectory's true CTG
-and raises the RTG of cheap prefixes (Q_r of the unconstrained continuation), so conditioned
-on (R*, κ) QDT follows cheap, low-return fragments instead of exceeding κ. With QDT given only
-the unconstrained κ = 60 critic it measured (18,12) (13,7) (13,7): mean cost 8.7, still <= κ.
+(20,10) (20,10); CDT (15,10) (20,10) (15,10); QDT (18,12) (20,10) (19,22).
 """
 
 from __future__ import annotations
@@ -97,8 +95,5 @@ def test_cqdt_reaches_the_safe_optimum(toy_results: dict[str, np.ndarray]) -> No
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="QDT's reward-only labels lift cheap prefixes' RTG, its CTG stays true (module doc)"
-)
 def test_qdt_reward_only_relabel_exceeds_the_limit(toy_results: dict[str, np.ndarray]) -> None:
     assert toy_results["qdt"][:, 1].mean() > KAPPA, toy_results

@@ -3,7 +3,9 @@
 - `cdt`:  no relabel, OSRL's PF augmentation (`mode="none", pf_method="osrl"`).
 - `cqdt`: CPQ critics for every κ, κ selection and the joint backward relabel, then the
   paper's PF augmentation (`mode="joint", pf_method="paper"`); `--separate` is Ablation 1.
-- `qdt`:  the same critics, reward-only relabel (`mode="reward_only"`), as QDT does.
+- `qdt`:  QDT (Yamagata et al. 2023), the paper's Figure 1 foil: the reward-only relabel
+  (`mode="reward_only"`) with the bank's least constrained critic (largest κ) alone, no PF
+  augmentation (QDT has no cost to trade off), and a DT that does not read the CTG.
 `pf=False` (`--no-pf`) turns the augmentation off for any of them. Everything is seeded
 from the run seed, so a resumed run rebuilds exactly the data it had.
 """
@@ -27,7 +29,7 @@ log = logging.getLogger(__name__)
 Mode = Literal["joint", "separate", "reward_only", "none"]
 PFMethod = Literal["paper", "osrl", "none"]
 RELABEL_MODE: dict[str, Mode] = {"cdt": "none", "cqdt": "joint", "qdt": "reward_only"}
-PF_METHOD: dict[str, PFMethod] = {"cdt": "osrl", "cqdt": "paper", "qdt": "paper"}
+PF_METHOD: dict[str, PFMethod] = {"cdt": "osrl", "cqdt": "paper", "qdt": "none"}
 
 
 @dataclasses.dataclass
@@ -122,6 +124,9 @@ def critic_values(
         )
     bank = CriticBank.load(run_dir)
     q_r, q_c = bank.evaluate(dataset, units=cfg.critic_units)
+    if cfg.algo == "qdt":  # QDT's one reward critic: the least constrained of the bank
+        row = int(np.argmax(bank.kappas))
+        q_r, q_c = q_r[row : row + 1], q_c[row : row + 1]
     return np.ascontiguousarray(q_r, np.float32), np.ascontiguousarray(q_c, np.float32), run_dir
 
 

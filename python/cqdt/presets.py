@@ -23,7 +23,9 @@ class TrainConfig:
     task: str = field("CarCircle", "task name (cqdt.data.tasks) or 'toy' for the stitching CMDP")
     dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
     algo: Literal["cdt", "cqdt", "qdt"] = field(
-        "cqdt", "cdt: no relabel; cqdt: CPQ critics + joint relabel; qdt: reward"
+        "cqdt",
+        "cdt: no relabel, OSRL augmentation; cqdt: CPQ critics + joint relabel + Algorithm 4;"
+        " qdt: reward-only relabel by the largest-kappa critic, cost-blind DT (QDT)",
     )
     preset: str = field("paper", "preset the other defaults came from (paper, cpu-small, toy)")
     out: str = field("runs/train", "output folder (config, metrics, checkpoints, plots)")

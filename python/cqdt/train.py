@@ -89,6 +89,7 @@ def _model_kwargs(model: CDT, cfg: TrainConfig) -> dict[str, Any]:
         "cost_scale": cfg.cost_scale,
         "cost_transform": cfg.cost_transform,
         "cost_offset": cfg.cost_offset,
+        "condition_on_cost": cfg.algo != "qdt",
     }
 
 

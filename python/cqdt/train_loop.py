@@ -43,6 +43,7 @@ def build_model(cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: 
         cost_scale=cfg.cost_scale,
         cost_transform=cfg.cost_transform,
         cost_offset=cfg.cost_offset,
+        condition_on_cost=cfg.algo != "qdt",
     )
 
 

@@ -8,7 +8,9 @@ like OSRL's `DiagGaussianActor`; at evaluation the mean is used.
 
 Input transforms live here, not in the data path, so training and rollouts cannot disagree:
 RTG is fed as `R * reward_scale`; CTG as `cost_offset - C * cost_scale` when
-`cost_transform` is on (OSRL's `50 - x`), else `C * cost_scale`.
+`cost_transform` is on (OSRL's `50 - x`), else `C * cost_scale`. `condition_on_cost=False`
+feeds a constant instead of the CTG: the cost-blind DT of QDT (Yamagata et al. 2023), which
+keeps the token layout (and the auxiliary cost head) but carries no cost information.
 
 Deviations from OSRL, all deliberate: attention is causal (`fast_ops.causal_attention`:
 SDPA's fused kernel, or explicit weights with a cheap dropout mask when training on CPU) with
@@ -110,6 +112,7 @@ class CDT(nn.Module):
         cost_scale: float = 1.0,
         cost_transform: bool = True,
         cost_offset: float = 50.0,
+        condition_on_cost: bool = True,
     ) -> None:
         super().__init__()
         self.state_dim, self.action_dim = state_dim, action_dim
@@ -117,6 +120,7 @@ class CDT(nn.Module):
         self.max_action = max_action
         self.reward_scale, self.cost_scale = reward_scale, cost_scale
         self.cost_transform, self.cost_offset = cost_transform, cost_offset
+        self.condition_on_cost = condition_on_cost
         e = embedding_dim
         # Pads carry time indices up to L-1+K-1, hence the K extra rows (as in OSRL).
         self.timestep_emb = nn.Embedding(episode_len + seq_len, e)
@@ -154,8 +158,11 @@ class CDT(nn.Module):
             nn.init.xavier_uniform_(module.qkv.weight)
 
     def scale_inputs(self, returns_to_go: Tensor, costs_to_go: Tensor) -> tuple[Tensor, Tensor]:
-        """OSRL's input transforms: R * reward_scale, (offset -) C * cost_scale."""
+        """OSRL's input transforms: R * reward_scale, (offset -) C * cost_scale; without
+        `condition_on_cost` the cost token reads 0 (a DT that never sees the CTG)."""
         r = returns_to_go * self.reward_scale
+        if not self.condition_on_cost:
+            return r, torch.zeros_like(costs_to_go)
         c = costs_to_go * self.cost_scale
         if self.cost_transform:
             c = self.cost_offset - c
