@@ -25,6 +25,9 @@ def test_cdt_pipeline_uses_osrl_pf_and_no_relabel(tmp_path: Path) -> None:
     assert batch["states"].shape == (8, 5, 15) and batch["mask"].dtype == np.float32
     nopf = prepare(preset("toy", task="toy", algo="cdt", pf=False), tmp_path)
     assert nopf.relabeled.n_traj == nopf.stats["trajectories_in"]
+    paper = prepare(preset("toy", task="toy", algo="cdt", pf_method="paper"), tmp_path)
+    assert paper.stats["pf_method"] == "paper"
+    assert paper.relabeled.n_traj == nopf.stats["trajectories_in"] + round(0.2 * 300)
 
 
 def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:

@@ -6,6 +6,9 @@
 - `qdt`:  QDT (Yamagata et al. 2023), the paper's Figure 1 foil: the reward-only relabel
   (`mode="reward_only"`) with the bank's least constrained critic (largest κ) alone, no PF
   augmentation (QDT has no cost to trade off), and a DT that does not read the CTG.
+`pf_method` (`--pf-method paper|osrl`) overrides each algorithm's augmentation: the paper
+says CQDT "employs the same data enhancement strategy as CDT" (Appendix A.2) and then
+prints Algorithm 4, which is not what OSRL's CDT does, so both readings are offered.
 `pf=False` (`--no-pf`) turns the augmentation off for any of them. Everything is seeded
 from the run seed, so a resumed run rebuilds exactly the data it had.
 """
@@ -152,7 +155,9 @@ def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
     task, dataset = load_dataset(cfg)
     mode: Mode = "separate" if cfg.separate else RELABEL_MODE[cfg.algo]
-    method: PFMethod = PF_METHOD[cfg.algo] if cfg.pf else "none"
+    method: PFMethod = "none"
+    if cfg.pf:
+        method = PF_METHOD[cfg.algo] if cfg.pf_method == "auto" else cfg.pf_method
     q_r = q_c = None
     critics_dir = None
     if mode != "none":

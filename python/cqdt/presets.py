@@ -32,6 +32,10 @@ class TrainConfig:
     seed: int = field(0, "seed for torch, numpy, sampler, critics and evaluation")
     device: str = field("auto", "torch device; auto picks CUDA when present")
     pf: bool = field(True, "Pareto-frontier augmentation; --no-pf is Ablation 2")
+    pf_method: Literal["auto", "paper", "osrl"] = field(
+        "auto",
+        "augmentation: paper = Algorithm 4, osrl = CDT's; auto: osrl for cdt, paper for cqdt",
+    )
     separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
     # model (Table 5)
     embedding_dim: int = field(128, "transformer width")
