@@ -5,7 +5,8 @@ dataset, then relabels with `units="literal"` and `units="horizon"` and prints, 
 many steps each relabels, the mean Q_c(s_0, a_0) against the true C_0, and the mean RTG gain
 and CTG drop on trajectories that are safe at their chosen κ.
 
-    python benchmarks/units_carcircle.py [--out DIR] [--update-steps N]
+    python benchmarks/units_carcircle.py [--out DIR] [--update-steps N] [--penalty osrl|paper]
+        [--actor-bc A]   # A > 0: TD3+BC behaviour term on the CPQ actor
 """
 
 import argparse
@@ -23,18 +24,28 @@ from cqdt.data.dsrl import load_dsrl, shipped_dataset
 parser = argparse.ArgumentParser(description="critic units on CarCircle")
 parser.add_argument("--out", default="runs/units_carcircle", help="CPQ run folder")
 parser.add_argument("--update-steps", type=int, default=6000, help="CPQ updates")
+parser.add_argument("--penalty", choices=("osrl", "paper"), default="osrl", help="OOD penalty")
+parser.add_argument("--actor-bc", type=float, default=0.0, help="TD3+BC actor weight (0: CPQ)")
 args = parser.parse_args()
 
 torch.set_num_threads(1)
 data = load_dsrl(shipped_dataset())
 t0 = time.time()
 cfg = dataclasses.replace(
-    CPQConfig.preset("cpu-small"), penalty="osrl", update_steps=args.update_steps
+    CPQConfig.preset("cpu-small"),
+    penalty=args.penalty,
+    actor_bc=args.actor_bc,
+    update_steps=args.update_steps,
 )
 run = train_cpq(
     data, (10.0, 20.0, 40.0), cfg, args.out + "/cpq", episode_len=300, seed=0, quiet=True
 )
-out = {"train_s": time.time() - t0, "update_steps": cfg.update_steps}
+out = {
+    "train_s": time.time() - t0,
+    "update_steps": cfg.update_steps,
+    "penalty": cfg.penalty,
+    "actor_bc": cfg.actor_bc,
+}
 bank = CriticBank.load(run)
 off = cqdt.episode_offsets(data["terminals"], data["timeouts"])
 ctg = cqdt.returns_to_go(data["costs"], off)

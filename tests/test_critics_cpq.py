@@ -179,3 +179,20 @@ def test_resume_accepts_tuple_config_fields(tmp_path) -> None:  # type: ignore[n
     _train(data, [2.0], cfg, part, episode_len=6, device="cpu", quiet=True)
     assert load_checkpoint(part)["step"] > before
     CriticBank.load(part)  # finished, not "unfinished"
+
+
+def test_actor_bc_keeps_the_policy_on_the_data(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    # Lane CMDP, κ unconstrained: CPQ's actor leaves the data for the best lane (reward 1 + ℓ
+    # grows past the data's ℓ ≤ 0.8), while a BC-dominated actor stays at the data's mean.
+    data = lane_cmdp(64, 6)
+    start = data["observations"][:1]
+    lanes_mean = float(data["actions"][::6].mean())
+    first = {}
+    for bc in (0.0, 0.01):
+        cfg = tiny_config(vae_steps=50, update_steps=200, actor_lr=1e-3, actor_bc=bc)
+        run = _train(
+            data, [100.0], cfg, tmp_path / str(bc), episode_len=6, device="cpu", quiet=True
+        )
+        first[bc] = float(CriticBank.load(run).policy(0)(start)[0, 0])
+    assert first[0.0] > 0.8, first
+    assert abs(first[0.01] - lanes_mean) < 0.15, first

@@ -47,6 +47,9 @@ class CPQConfig:
     penalty: Literal["paper", "osrl"] = field(
         "paper", "paper: -alpha E[Qc nu] with gradient; osrl: constant term (plain TD)"
     )
+    actor_bc: float = field(
+        0.0, "TD3+BC weight a: actor loss -a*gate*Qr/mean|gate*Qr| + |pi - a_data|^2; 0 = CPQ"
+    )
     ood_quantile: float = field(0.9, "d = this quantile of the VAE KL over dataset pairs")
     ood_threshold: float | None = field(None, "fixed KL threshold d; None = calibrate")
     osrl_ood_quantile: float = field(0.75, "per-batch KL quantile flagging OOD (penalty=osrl)")
@@ -122,6 +125,8 @@ class CPQConfig:
             q = float(getattr(self, name))
             if not 0.0 < q < 1.0:
                 raise ConfigError(f"CPQConfig.{name} must be in (0, 1), got {q}")
+        if not (math.isfinite(self.actor_bc) and self.actor_bc >= 0):
+            raise ConfigError(f"CPQConfig.actor_bc must be finite and >= 0, got {self.actor_bc}")
         if self.log_alpha_min > self.log_alpha_max:
             raise ConfigError("CPQConfig.log_alpha_min must be <= log_alpha_max")
         if self.penalty not in ("paper", "osrl"):

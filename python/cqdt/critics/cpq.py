@@ -235,7 +235,8 @@ def cpq_step(
     opt.critic_r.step()
     opt.critic_c.step()
 
-    # Actor (Eq. 3): maximise 𝟙[Qc ≤ q_thres]·Qr with the critics frozen.
+    # Actor (Eq. 3): maximise 𝟙[Qc ≤ q_thres]·Qr with the critics frozen (`actor_bc` > 0
+    # adds TD3+BC's behaviour term, a documented deviation from CPQ).
     model.critic_r.requires_grad_(False)
     model.critic_c.requires_grad_(False)
     noise = torch.randn(batch.act.shape, generator=gen, device=device)
@@ -244,7 +245,13 @@ def cpq_step(
         qr_pi = model.critic_r.min_q(batch.obs, a_pi)
         qc_pi = model.critic_c.min_q(batch.obs, a_pi)
         gate_pi = (qc_pi <= model.q_thres[:, None]).float().detach()
-        loss_a = -(gate_pi * qr_pi).mean(-1)  # [m]
+        gated = gate_pi * qr_pi
+        if cfg.actor_bc > 0:  # TD3+BC: keep π near the data, Q term normalised per κ
+            scale = cfg.actor_bc / gated.detach().abs().mean(-1).clamp(min=1e-6)
+            bc = (a_pi.float() - act_m).pow(2).sum(-1).mean(-1)
+            loss_a = -scale * gated.mean(-1) + bc  # [m]
+        else:
+            loss_a = -gated.mean(-1)  # [m]
     opt.actor.zero_grad(set_to_none=True)
     loss_a.sum().backward()  # type: ignore[no-untyped-call]
     opt.actor.step()
