@@ -6,7 +6,7 @@ many steps each relabels, the mean Q_c(s_0, a_0) against the true C_0, and the m
 and CTG drop on trajectories that are safe at their chosen κ.
 
     python benchmarks/units_carcircle.py [--out DIR] [--update-steps N] [--penalty osrl|paper]
-        [--actor-bc A]   # A > 0: TD3+BC behaviour term on the CPQ actor
+        [--actor-bc A] [--cost-ensemble min|max]   # A > 0: TD3+BC behaviour term on the CPQ actor
 """
 
 import argparse
@@ -25,6 +25,7 @@ parser = argparse.ArgumentParser(description="critic units on CarCircle")
 parser.add_argument("--out", default="runs/units_carcircle", help="CPQ run folder")
 parser.add_argument("--update-steps", type=int, default=6000, help="CPQ updates")
 parser.add_argument("--penalty", choices=("osrl", "paper"), default="osrl", help="OOD penalty")
+parser.add_argument("--cost-ensemble", choices=("min", "max"), default="min", help="Q_c reduction")
 parser.add_argument("--actor-bc", type=float, default=0.0, help="TD3+BC actor weight (0: CPQ)")
 args = parser.parse_args()
 
@@ -35,6 +36,7 @@ cfg = dataclasses.replace(
     CPQConfig.preset("cpu-small"),
     penalty=args.penalty,
     actor_bc=args.actor_bc,
+    cost_ensemble=args.cost_ensemble,
     update_steps=args.update_steps,
 )
 run = train_cpq(
@@ -45,6 +47,7 @@ out = {
     "update_steps": cfg.update_steps,
     "penalty": cfg.penalty,
     "actor_bc": cfg.actor_bc,
+    "cost_ensemble": cfg.cost_ensemble,
 }
 bank = CriticBank.load(run)
 off = cqdt.episode_offsets(data["terminals"], data["timeouts"])
@@ -66,6 +69,13 @@ for units in ("literal", "horizon"):
         "relabeled_trajectories": rel.stats["relabeled_trajectories"],
         "kappa_histogram": rel.stats["kappa_histogram"],
         "q_c_first_mean": float(q_c[:, off[:-1]].mean()),
+        # Per κ: how well the critics rank trajectories by their true C_0 and R_0.
+        "corr_q_c_first_vs_c0": [
+            float(np.corrcoef(q_c[k, off[:-1]], ctg[off[:-1]])[0, 1]) for k in range(len(q_c))
+        ],
+        "corr_q_r_first_vs_r0": [
+            float(np.corrcoef(q_r[k, off[:-1]], rtg[off[:-1]])[0, 1]) for k in range(len(q_r))
+        ],
         "true_c0_mean": float(ctg[off[:-1]].mean()),
         "safe_traj_mean_rtg_gain": float((lab_r - true_r).mean()),
         "safe_traj_mean_ctg_drop": float((true_c - lab_c).mean()),

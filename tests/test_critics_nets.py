@@ -47,7 +47,9 @@ def test_ensemble_critic_is_per_kappa_and_member() -> None:
             torch.testing.assert_close(
                 q[k, j], (h @ layers[1].weight[g] + layers[1].bias[g, 0])[:, 0]
             )
-    torch.testing.assert_close(critic.min_q(obs, act), q.amin(1))
+    torch.testing.assert_close(critic.value(obs, act), q.amin(1))
+    critic.reduce = "max"
+    torch.testing.assert_close(critic.value(obs, act), q.amax(1))
 
 
 def test_actor_samples_are_squashed_and_share_noise() -> None:

@@ -25,7 +25,8 @@ log = logging.getLogger(__name__)
 class CriticBank:
     """The m (Q_r, Q_c) pairs of one vectorised CPQ run, evaluated in batches.
 
-    Q values are the ensemble minimum (the quantity CPQ itself gates and bootstraps with).
+    Q values are ensemble-reduced as CPQ gates and bootstraps with them: min for Q_r, and
+    for Q_c the run's `cost_ensemble` (min, OSRL's choice, unless set to max).
     """
 
     def __init__(self, model: CPQModel, meta: Mapping[str, Any], cfg: CPQConfig) -> None:
@@ -82,8 +83,8 @@ class CriticBank:
             o = torch.from_numpy(obs[lo : lo + batch_size]).to(self.device)
             a = torch.from_numpy(act[lo : lo + batch_size]).to(self.device)
             a = a.unsqueeze(0).expand(m, *a.shape)
-            q_r[:, lo : lo + batch_size] = self.model.critic_r.min_q(o, a).cpu().numpy()
-            q_c[:, lo : lo + batch_size] = self.model.critic_c.min_q(o, a).cpu().numpy()
+            q_r[:, lo : lo + batch_size] = self.model.critic_r.value(o, a).cpu().numpy()
+            q_c[:, lo : lo + batch_size] = self.model.critic_c.value(o, a).cpu().numpy()
         return q_r, q_c
 
     def evaluate(

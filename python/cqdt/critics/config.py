@@ -47,6 +47,9 @@ class CPQConfig:
     penalty: Literal["paper", "osrl"] = field(
         "paper", "paper: -alpha E[Qc nu] with gradient; osrl: constant term (plain TD)"
     )
+    cost_ensemble: Literal["min", "max"] = field(
+        "min", "cost-critic ensemble reduction: min = OSRL (optimistic), max = pessimistic"
+    )
     actor_bc: float = field(
         0.0, "TD3+BC weight a: actor loss -a*gate*Qr/mean|gate*Qr| + |pi - a_data|^2; 0 = CPQ"
     )
@@ -125,6 +128,10 @@ class CPQConfig:
             q = float(getattr(self, name))
             if not 0.0 < q < 1.0:
                 raise ConfigError(f"CPQConfig.{name} must be in (0, 1), got {q}")
+        if self.cost_ensemble not in ("min", "max"):
+            raise ConfigError(
+                f"CPQConfig.cost_ensemble must be min or max, got {self.cost_ensemble!r}"
+            )
         if not (math.isfinite(self.actor_bc) and self.actor_bc >= 0):
             raise ConfigError(f"CPQConfig.actor_bc must be finite and >= 0, got {self.actor_bc}")
         if self.log_alpha_min > self.log_alpha_max:

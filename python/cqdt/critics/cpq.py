@@ -50,7 +50,9 @@ class CPQModel(nn.Module):
         self.vae = CVAE(obs_dim, act_dim, cfg.vae_hidden, latent, cfg.max_action)
         self.actor = SquashedGaussianActor(m, obs_dim, act_dim, cfg.actor_hidden, cfg.max_action)
         self.critic_r = EnsembleCritic(m, cfg.num_q, obs_dim, act_dim, cfg.critic_hidden)
-        self.critic_c = EnsembleCritic(m, cfg.num_qc, obs_dim, act_dim, cfg.critic_hidden)
+        self.critic_c = EnsembleCritic(
+            m, cfg.num_qc, obs_dim, act_dim, cfg.critic_hidden, reduce=cfg.cost_ensemble
+        )
         # Replicated init: κ-member i starts exactly like a run with only κ_i (same seed).
         self.actor.reset_parameters()
         self.critic_r.reset_parameters()
@@ -123,14 +125,14 @@ def critic_targets(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """TD targets [m, B] for Q_r (cost-gated, Eq. 2) and Q_c, plus the gate itself.
 
-    y_r = r + γ·(1−d)·𝟙[min Qc'(s', a') ≤ q_thres]·min Qr'(s', a'),  a' ~ π(s')
-    y_c = c + γ·(1−d)·min Qc'(s', a')
+    y_r = r + γ·(1−d)·𝟙[Qc'(s', a') ≤ q_thres]·min Qr'(s', a'),  a' ~ π(s')
+    y_c = c + γ·(1−d)·Qc'(s', a'), with Qc' the ensemble min (OSRL) or max (`cost_ensemble`)
     """
     noise = torch.randn(batch.act.shape, generator=gen, device=batch.act.device)
     with torch.no_grad():
         a_next = model.actor.sample(batch.next_obs, noise)
-        qr_next = model.critic_r_targ.min_q(batch.next_obs, a_next)
-        qc_next = model.critic_c_targ.min_q(batch.next_obs, a_next)
+        qr_next = model.critic_r_targ.value(batch.next_obs, a_next)
+        qc_next = model.critic_c_targ.value(batch.next_obs, a_next)
         gate = (qc_next <= model.q_thres[:, None]).float()
         discount = gamma * batch.not_done
         y_r = batch.reward + discount * gate * qr_next
@@ -225,7 +227,7 @@ def cpq_step(
             alpha_grad = (model.qc_thres - qc_ood) * (flag_f.sum(-1) > 0)
         else:
             with torch.no_grad():
-                q_t = model.critic_c_targ.min_q(obs_k, a_ood) * flag  # [m, kB]
+                q_t = model.critic_c_targ.value(obs_k, a_ood) * flag  # [m, kB]
                 qc_ood = q_t.view(m, cfg.sample_action_num, -1).mean(1).mean(1)
             loss_c = td_c - alpha * (qc_ood - model.qc_thres)  # constant term: no gradient
             alpha_grad = model.qc_thres - qc_ood
@@ -242,8 +244,8 @@ def cpq_step(
     noise = torch.randn(batch.act.shape, generator=gen, device=device)
     with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
         a_pi = model.actor.sample(batch.obs, noise)
-        qr_pi = model.critic_r.min_q(batch.obs, a_pi)
-        qc_pi = model.critic_c.min_q(batch.obs, a_pi)
+        qr_pi = model.critic_r.value(batch.obs, a_pi)
+        qc_pi = model.critic_c.value(batch.obs, a_pi)
         gate_pi = (qc_pi <= model.q_thres[:, None]).float().detach()
         gated = gate_pi * qr_pi
         if cfg.actor_bc > 0:  # TD3+BC: keep π near the data, Q term normalised per κ

@@ -83,11 +83,22 @@ class BatchedMLP(nn.Module):
 
 
 class EnsembleCritic(nn.Module):
-    """Q-ensembles for m cost limits: n members each, returned as [m, n, R]."""
+    """Q-ensembles for m cost limits: n members each, returned as [m, n, R]. `value` reduces
+    the members by `reduce`: "min" (TD3-style, optimistic for a cost) or "max" (pessimistic)."""
 
-    def __init__(self, m: int, n: int, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
+    def __init__(
+        self,
+        m: int,
+        n: int,
+        obs_dim: int,
+        act_dim: int,
+        hidden: Sequence[int],
+        reduce: str = "min",
+    ) -> None:
         super().__init__()
-        self.m, self.n = m, n
+        if reduce not in ("min", "max"):
+            raise ValueError(f"reduce must be 'min' or 'max', got {reduce!r}")
+        self.m, self.n, self.reduce = m, n, reduce
         self.net = BatchedMLP(m * n, obs_dim + act_dim, hidden, 1)
 
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
@@ -103,9 +114,10 @@ class EnsembleCritic(nn.Module):
         q: torch.Tensor = self.net(x)
         return q.view(m, self.n, rows)
 
-    def min_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Element-wise minimum over the ensemble: [m, R]."""
-        return self.forward(obs, act).amin(dim=1)
+    def value(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """The ensemble's value, members reduced element-wise by `reduce`: [m, R]."""
+        q = self.forward(obs, act)
+        return q.amin(dim=1) if self.reduce == "min" else q.amax(dim=1)
 
 
 class SquashedGaussianActor(nn.Module):
