@@ -87,12 +87,14 @@ def _run_part(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
         )
         main = [r for r in rows if r["target_cost"] in task.eval_kappas]
         swept = [r for r in rows if r["target_cost"] in sweep]
+        relabel = json.loads((run / "relabel_stats.json").read_text())
         report = {"preset": cfg.preset, "algo": algo, "results": main}
         atomic_write_text(run / "eval.json", json.dumps(report, indent=2))
         part["algos"][algo] = {
             "run": str(run),
             "kappa_results": main,
             "sweep": swept,
+            "relabel": relabel,
             "seconds": time.perf_counter() - t0,
         }
     _plots(name, part, out)
@@ -131,6 +133,24 @@ def format_table(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_relabel(results: dict[str, Any]) -> str:
+    """One line per part and algorithm: what relabeling and augmentation did to the data
+    (a CQDT row whose critics relabeled nothing is CDT on a different augmentation)."""
+    lines = []
+    for part in results.values():
+        for algo, res in part["algos"].items():
+            st = res.get("relabel", {})
+            lines.append(
+                f"{part['task']} {algo.upper()}: {st.get('relabeled_steps', 0)} of "
+                f"{st.get('steps', '?')} steps relabeled in "
+                f"{st.get('relabeled_trajectories', 0)} trajectories; "
+                f"{st.get('trajectories_out', '?')} trajectories after "
+                f"{st.get('pf_method', '?')} augmentation "
+                f"({st.get('augmented', 0)} augmented)"
+            )
+    return "\n".join(lines)
+
+
 def main(args: argparse.Namespace) -> int:
     """Run the selected parts, print the table, write results.json and plots."""
     out = Path(args.out)
@@ -139,6 +159,7 @@ def main(args: argparse.Namespace) -> int:
     results = {name: _run_part(name, args, out) for name in args.parts}
     atomic_write_text(out / "results.json", json.dumps(results, indent=2))
     print(format_table(results))
+    print(format_relabel(results))
     print(f"normalized cost = cost / κ (safe if <= 1); total {time.perf_counter() - t0:.0f} s")
     print(f"plots and results in {out}")
     return 0
