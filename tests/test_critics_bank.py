@@ -108,3 +108,18 @@ def test_presets_and_config_validation() -> None:
         CPQConfig.preset("huge")
     with pytest.raises(ConfigError, match="gamma"):
         tiny_config(gamma=1.0).validate()
+
+
+def test_resume_check_reads_missing_config_fields_as_their_defaults() -> None:
+    # A run saved before a config field existed ran with its default: resuming with the
+    # default is the same run, and only a non-default value is a difference.
+    import dataclasses
+
+    from cqdt.critics.checkpoint import meta_differences
+
+    cfg = dataclasses.asdict(CPQConfig.preset("cpu-small"))
+    old = {"kappas": [10.0], "config": {k: v for k, v in cfg.items() if k != "actor_bc"}}
+    assert meta_differences(old, {"kappas": [10.0], "config": cfg}) == []
+    changed = {**cfg, "actor_bc": 2.5}
+    assert meta_differences(old, {"kappas": [10.0], "config": changed}) == ["config.actor_bc"]
+    assert meta_differences(old, {"kappas": [20.0], "config": cfg}) == ["kappas"]

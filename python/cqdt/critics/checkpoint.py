@@ -7,6 +7,7 @@ run_dir/metrics.csv     MetricsLogger rows (and tb/ for TensorBoard)
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -44,12 +45,18 @@ def read_run_meta(run_dir: str | Path) -> dict[str, Any]:
 
 def meta_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     """Top-level (and config) keys whose values differ, for resume refusal messages.
-    Both sides go through JSON first, so a tuple in memory equals its list on disk."""
+    Both sides go through JSON first, so a tuple in memory equals its list on disk. A
+    config field missing on one side is its default there: a run saved before the field
+    existed ran with the default behaviour."""
+    from cqdt.critics.config import CPQConfig
+
     old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))
+    defaults = json.loads(json.dumps(dataclasses.asdict(CPQConfig())))
     diffs = []
     for key in sorted(set(old) | set(new)):
         if key == "config":
-            a, b = old.get(key, {}), new.get(key, {})
+            a = {**defaults, **old.get(key, {})}
+            b = {**defaults, **new.get(key, {})}
             diffs += [f"config.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
         elif old.get(key) != new.get(key):
             diffs.append(key)
