@@ -74,14 +74,22 @@ pub fn label_all(
             }
         })
         .collect();
-    let changed: Vec<i64> = trajs
-        .par_iter_mut()
-        .map(|t| match mode {
-            Mode::Joint => label_one::<0>(t),
-            Mode::Separate => label_one::<1>(t),
-            Mode::RewardOnly => label_one::<2>(t),
-        })
-        .collect();
+    let mut changed = vec![0i64; n_traj];
+    trajs
+        .par_chunks_mut(TRAJ_BLOCK)
+        .zip(changed.par_chunks_mut(TRAJ_BLOCK))
+        .for_each(|(ts, out)| {
+            // Last trajectory first: each walk runs back to front, so the block is read and
+            // written as one descending stream that the prefetchers can follow (walking the
+            // block front to back measured 20-50% slower at 10M steps).
+            for (t, o) in ts.iter_mut().zip(out.iter_mut()).rev() {
+                *o = match mode {
+                    Mode::Joint => label_one::<0>(t),
+                    Mode::Separate => label_one::<1>(t),
+                    Mode::RewardOnly => label_one::<2>(t),
+                };
+            }
+        });
     drop(trajs);
     // SAFETY: the offsets partition 0..n into non-empty trajectories (check_inputs), and
     // `label_lanes` writes every step of each one (`start` then `step` down to 0).
@@ -189,6 +197,9 @@ impl Traj<'_> {
         self.new_c[i].write(w.next_c);
     }
 }
+
+/// Trajectories per parallel task of the label walk.
+const TRAJ_BLOCK: usize = 256;
 
 /// One trajectory back to front; returns the steps the critic branch changed.
 fn label_one<const MODE: u8>(t: &mut Traj<'_>) -> i64 {
