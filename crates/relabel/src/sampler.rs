@@ -55,6 +55,100 @@ pub struct Batch<'a> {
     pub episode_cost: &'a mut [f32],
 }
 
+/// Windows per parallel task, and how far ahead of the copy the prefetches run.
+const GROUP: usize = 32;
+const AHEAD: usize = 4;
+
+/// One window's slice of every batch buffer.
+struct Window<'a> {
+    states: &'a mut [f32],
+    actions: &'a mut [f32],
+    rtg: &'a mut [f32],
+    ctg: &'a mut [f32],
+    rewards: &'a mut [f32],
+    costs: &'a mut [f32],
+    timesteps: &'a mut [i64],
+    mask: &'a mut [f32],
+    episode_cost: &'a mut f32,
+}
+
+/// Copy window (table row `j`, start step `start`) into `out`: states, actions, rewards,
+/// costs, Algorithm 5's consistent RTG/CTG, timesteps and mask, right-padded with zeros.
+fn fill_window(
+    steps: &Steps<'_>,
+    table: &Table<'_>,
+    k: usize,
+    (j, start): (usize, usize),
+    out: Window<'_>,
+) {
+    let (s_dim, a_dim) = (steps.obs_dim, steps.act_dim);
+    let src = table.source[j] as usize;
+    let base = steps.offsets[src] as usize;
+    let len = steps.offsets[src + 1] as usize - base;
+    let n = k.min(len - start);
+    let g = base + start;
+    let lab = table.label_start[j] as usize;
+    let (dr, dc) = (table.delta_rtg[j], table.delta_ctg[j]);
+    out.states[..n * s_dim].copy_from_slice(&steps.obs[g * s_dim..(g + n) * s_dim]);
+    out.states[n * s_dim..].fill(0.0);
+    out.actions[..n * a_dim].copy_from_slice(&steps.act[g * a_dim..(g + n) * a_dim]);
+    out.actions[n * a_dim..].fill(0.0);
+    out.rewards[..n].copy_from_slice(&steps.rewards[g..g + n]);
+    out.rewards[n..].fill(0.0);
+    out.costs[..n].copy_from_slice(&steps.costs[g..g + n]);
+    out.costs[n..].fill(0.0);
+    let last = lab + start + n - 1;
+    fill_consistent(
+        &steps.rewards[g..g + n],
+        &steps.costs[g..g + n],
+        steps.rtg_labels[last] + dr,
+        steps.ctg_labels[last] + dc,
+        out.rtg,
+        out.ctg,
+    );
+    out.rtg[n..].fill(0.0);
+    out.ctg[n..].fill(0.0);
+    for (i, t) in out.timesteps.iter_mut().enumerate() {
+        *t = (start + i) as i64;
+    }
+    out.mask[..n].fill(1.0);
+    out.mask[n..].fill(0.0);
+    *out.episode_cost = steps.ctg_labels[lab] + dc;
+}
+
+/// Hint the cache lines `fill_window` will read for window (`j`, `start`); a no-op off x86.
+#[inline(always)]
+fn prefetch_window(steps: &Steps<'_>, table: &Table<'_>, k: usize, (j, start): (usize, usize)) {
+    let src = table.source[j] as usize;
+    let base = steps.offsets[src] as usize;
+    let n = k.min(steps.offsets[src + 1] as usize - base - start);
+    let g = base + start;
+    let lab = table.label_start[j] as usize;
+    prefetch(&steps.obs[g * steps.obs_dim..(g + n) * steps.obs_dim]);
+    prefetch(&steps.act[g * steps.act_dim..(g + n) * steps.act_dim]);
+    prefetch(&steps.rewards[g..g + n]);
+    prefetch(&steps.costs[g..g + n]);
+    prefetch(&steps.rtg_labels[lab + start + n - 1..lab + start + n]);
+    prefetch(&steps.ctg_labels[lab + start + n - 1..lab + start + n]);
+    prefetch(&steps.ctg_labels[lab..lab + 1]);
+}
+
+#[inline(always)]
+fn prefetch(span: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    for line in (0..span.len()).step_by(16) {
+        // SAFETY: prefetching is a hint; the address is inside `span`.
+        unsafe {
+            std::arch::x86_64::_mm_prefetch(
+                span.as_ptr().add(line).cast::<i8>(),
+                std::arch::x86_64::_MM_HINT_T0,
+            )
+        };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = span;
+}
+
 /// Check the table against the step arrays once, so sampling never indexes out of range.
 pub fn validate(steps: &Steps<'_>, table: &Table<'_>) -> Result<()> {
     let n = steps.rewards.len();
@@ -178,53 +272,52 @@ pub fn sample_batch(
     if let Some(c) = cdf {
         check_len("weights", table.source.len(), c.len())?;
     }
+    // Windows go in groups: all draws of a group first, then each window is copied while
+    // the rows of the window `AHEAD` places on are prefetched, so the random reads of
+    // several windows are in flight at once instead of one window's at a time.
+    let g = GROUP;
     (
-        out.states.par_chunks_mut(k * s_dim),
-        out.actions.par_chunks_mut(k * a_dim),
-        out.rtg.par_chunks_mut(k),
-        out.ctg.par_chunks_mut(k),
-        out.rewards.par_chunks_mut(k),
-        out.costs.par_chunks_mut(k),
-        out.timesteps.par_chunks_mut(k),
-        out.mask.par_chunks_mut(k),
-        out.episode_cost.par_iter_mut(),
+        out.states.par_chunks_mut(g * k * s_dim),
+        out.actions.par_chunks_mut(g * k * a_dim),
+        out.rtg.par_chunks_mut(g * k),
+        out.ctg.par_chunks_mut(g * k),
+        out.rewards.par_chunks_mut(g * k),
+        out.costs.par_chunks_mut(g * k),
+        out.timesteps.par_chunks_mut(g * k),
+        out.mask.par_chunks_mut(g * k),
+        out.episode_cost.par_chunks_mut(g),
     )
         .into_par_iter()
         .enumerate()
-        .for_each(|(b, (st, ac, rt, ct, rw, cs, ts, mk, ec))| {
-            let (j, start) = draw(steps, table, cdf, k, mode, seed, batch, b as u64);
-            let src = table.source[j] as usize;
-            let base = steps.offsets[src] as usize;
-            let len = steps.offsets[src + 1] as usize - base;
-            let n = k.min(len - start);
-            let g = base + start;
-            let lab = table.label_start[j] as usize;
-            let (dr, dc) = (table.delta_rtg[j], table.delta_ctg[j]);
-            st[..n * s_dim].copy_from_slice(&steps.obs[g * s_dim..(g + n) * s_dim]);
-            st[n * s_dim..].fill(0.0);
-            ac[..n * a_dim].copy_from_slice(&steps.act[g * a_dim..(g + n) * a_dim]);
-            ac[n * a_dim..].fill(0.0);
-            rw[..n].copy_from_slice(&steps.rewards[g..g + n]);
-            rw[n..].fill(0.0);
-            cs[..n].copy_from_slice(&steps.costs[g..g + n]);
-            cs[n..].fill(0.0);
-            let last = lab + start + n - 1;
-            fill_consistent(
-                &steps.rewards[g..g + n],
-                &steps.costs[g..g + n],
-                steps.rtg_labels[last] + dr,
-                steps.ctg_labels[last] + dc,
-                rt,
-                ct,
-            );
-            rt[n..].fill(0.0);
-            ct[n..].fill(0.0);
-            for (i, t) in ts.iter_mut().enumerate() {
-                *t = (start + i) as i64;
+        .for_each(|(gi, (st, ac, rt, ct, rw, cs, ts, mk, ec))| {
+            let mut draws = [(0usize, 0usize); GROUP];
+            let here = ec.len();
+            for (w, d) in draws[..here].iter_mut().enumerate() {
+                *d = draw(steps, table, cdf, k, mode, seed, batch, (gi * g + w) as u64);
             }
-            mk[..n].fill(1.0);
-            mk[n..].fill(0.0);
-            *ec = steps.ctg_labels[lab] + dc;
+            for w in 0..here {
+                if w + AHEAD < here {
+                    prefetch_window(steps, table, k, draws[w + AHEAD]);
+                }
+                let rows = |x: usize| w * k * x..(w + 1) * k * x;
+                fill_window(
+                    steps,
+                    table,
+                    k,
+                    draws[w],
+                    Window {
+                        states: &mut st[rows(s_dim)],
+                        actions: &mut ac[rows(a_dim)],
+                        rtg: &mut rt[rows(1)],
+                        ctg: &mut ct[rows(1)],
+                        rewards: &mut rw[rows(1)],
+                        costs: &mut cs[rows(1)],
+                        timesteps: &mut ts[rows(1)],
+                        mask: &mut mk[rows(1)],
+                        episode_cost: &mut ec[w],
+                    },
+                );
+            }
         });
     Ok(())
 }
