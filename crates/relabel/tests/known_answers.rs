@@ -163,16 +163,76 @@ fn label_all_names_non_finite_inputs_with_one_critic_row() {
     let r = [1.0, 2.0, 3.0, 4.0];
     let c = [0.0, 1.0, 0.0, 1.0];
     let off = [0i64, 2, 4];
-    for (field, idx) in [("rewards", 0usize), ("costs", 3), ("q_r", 1), ("q_c", 2)] {
-        let (mut rr, mut cc, mut qr, mut qc) = (r, c, [0.0f32; 4], [0.0f32; 4]);
-        let target = match field {
-            "rewards" => &mut rr,
-            "costs" => &mut cc,
-            "q_r" => &mut qr,
-            _ => &mut qc,
-        };
-        target[idx] = f32::NAN;
-        let err = label_all(&rr, &cc, &qr, &qc, 1, &off, Mode::Joint).unwrap_err();
-        assert_eq!(err, Error::NonFinite { field, index: idx });
+    // Every field, every position (first steps included), NaN and both infinities.
+    for field in ["rewards", "costs", "q_r", "q_c"] {
+        for idx in 0..4 {
+            for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                let (mut rr, mut cc, mut qr, mut qc) = (r, c, [0.0f32; 4], [0.0f32; 4]);
+                let target = match field {
+                    "rewards" => &mut rr,
+                    "costs" => &mut cc,
+                    "q_r" => &mut qr,
+                    _ => &mut qc,
+                };
+                target[idx] = bad;
+                let err = label_all(&rr, &cc, &qr, &qc, 1, &off, Mode::Joint).unwrap_err();
+                assert_eq!(
+                    err,
+                    Error::NonFinite { field, index: idx },
+                    "{field}[{idx}]"
+                );
+            }
+        }
     }
+    // Two bad fields: the error names the first in the order rewards, costs, q_c, q_r.
+    let mut rr = r;
+    rr[3] = f32::NAN;
+    let qc = [0.0, f32::NAN, 0.0, 0.0];
+    let err = label_all(&rr, &c, &[0.0; 4], &qc, 1, &off, Mode::Joint).unwrap_err();
+    assert_eq!(
+        err,
+        Error::NonFinite {
+            field: "rewards",
+            index: 3
+        }
+    );
+}
+
+#[test]
+fn label_all_checks_critic_rows_that_no_trajectory_selects() {
+    use cqdt_relabel::relabel::label_all;
+    let r = [1.0, 2.0, 3.0, 4.0];
+    let c = [0.0, 1.0, 0.0, 1.0];
+    let off = [0i64, 2, 4];
+    // Row 0 (Q_c = C_0 at each start) is chosen by both trajectories; row 1 never is.
+    let mut qc = [1.0, 0.0, 1.0, 0.0, 50.0, 50.0, 50.0, 50.0];
+    let qr = [0.0f32; 8];
+    qc[6] = f32::INFINITY;
+    let err = label_all(&r, &c, &qr, &qc, 2, &off, Mode::Joint).unwrap_err();
+    assert_eq!(
+        err,
+        Error::NonFinite {
+            field: "q_c",
+            index: 6
+        }
+    );
+    let mut qr = qr;
+    qr[5] = f32::NAN;
+    let err = label_all(
+        &r,
+        &c,
+        &qr,
+        &[1.0, 0.0, 1.0, 0.0, 50.0, 50.0, 50.0, 50.0],
+        2,
+        &off,
+        Mode::Joint,
+    )
+    .unwrap_err();
+    assert_eq!(
+        err,
+        Error::NonFinite {
+            field: "q_r",
+            index: 5
+        }
+    );
 }
