@@ -71,3 +71,24 @@ def test_plots_write_pngs(tmp_path: Path) -> None:
         plot_target_sweep({"A": rows}, tmp_path / "s.png", kappa=10.0),
     ):
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_keep_unchanged_decides_whether_untouched_copies_join_the_data(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Critics that never dominate (Q_r far below any RTG) relabel nothing; the paper's
+    # T ∪ {τ'} then adds a copy of every trajectory, the set reading adds none.
+    import cqdt.pipeline as pipeline
+
+    def no_gain(cfg, task, dataset, out, quiet):  # type: ignore[no-untyped-def]
+        n = dataset["rewards"].shape[0]
+        return np.full((2, n), -1e3, np.float32), np.zeros((2, n), np.float32), None
+
+    monkeypatch.setattr(pipeline, "critic_values", no_gain)
+    counts = {}
+    for keep in (True, False):
+        cfg = preset("toy", task="toy", algo="cqdt", pf=False, keep_unchanged=keep)
+        data = prepare(cfg, tmp_path)
+        assert data.stats["relabeled_steps"] == 0
+        counts[keep] = data.relabeled.n_traj
+    assert counts[True] == 2 * counts[False] == 2 * 300

@@ -169,6 +169,7 @@ def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData
         mode=mode,
         pf_method=method,
         pf_options=pf_options(task, method),
+        keep_unchanged=cfg.keep_unchanged,
         seed=cfg.seed,
     )
     lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))

@@ -37,6 +37,9 @@ class TrainConfig:
         "augmentation: paper = Algorithm 4, osrl = CDT's; auto: osrl for cdt, paper for cqdt",
     )
     separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
+    keep_unchanged: bool = field(
+        True, "add every relabeled copy (T ∪ {τ'} as a multiset); --no-keep-unchanged: changed only"
+    )
     # model (Table 5)
     embedding_dim: int = field(128, "transformer width")
     num_layers: int = field(3, "transformer blocks")
