@@ -72,22 +72,42 @@ struct Window<'a> {
     episode_cost: &'a mut f32,
 }
 
-/// Copy window (table row `j`, start step `start`) into `out`: states, actions, rewards,
-/// costs, Algorithm 5's consistent RTG/CTG, timesteps and mask, right-padded with zeros.
-fn fill_window(
-    steps: &Steps<'_>,
-    table: &Table<'_>,
-    k: usize,
-    (j, start): (usize, usize),
-    out: Window<'_>,
-) {
-    let (s_dim, a_dim) = (steps.obs_dim, steps.act_dim);
+/// Where one drawn window lives: table row `j`, start step `start` within the trajectory,
+/// global first step `g`, `n` valid steps, and the row's first label index `lab`. Located
+/// once per window, for both the prefetch and the copy.
+#[derive(Clone, Copy, Default)]
+struct Span {
+    j: usize,
+    start: usize,
+    g: usize,
+    n: usize,
+    lab: usize,
+}
+
+fn locate(steps: &Steps<'_>, table: &Table<'_>, k: usize, (j, start): (usize, usize)) -> Span {
     let src = table.source[j] as usize;
     let base = steps.offsets[src] as usize;
     let len = steps.offsets[src + 1] as usize - base;
-    let n = k.min(len - start);
-    let g = base + start;
-    let lab = table.label_start[j] as usize;
+    Span {
+        j,
+        start,
+        g: base + start,
+        n: k.min(len - start),
+        lab: table.label_start[j] as usize,
+    }
+}
+
+/// Copy the window at `span` into `out`: states, actions, rewards, costs, Algorithm 5's
+/// consistent RTG/CTG, timesteps and mask, right-padded with zeros.
+fn fill_window(steps: &Steps<'_>, table: &Table<'_>, span: Span, out: Window<'_>) {
+    let (s_dim, a_dim) = (steps.obs_dim, steps.act_dim);
+    let Span {
+        j,
+        start,
+        g,
+        n,
+        lab,
+    } = span;
     let (dr, dc) = (table.delta_rtg[j], table.delta_ctg[j]);
     out.states[..n * s_dim].copy_from_slice(&steps.obs[g * s_dim..(g + n) * s_dim]);
     out.states[n * s_dim..].fill(0.0);
@@ -116,14 +136,12 @@ fn fill_window(
     *out.episode_cost = steps.ctg_labels[lab] + dc;
 }
 
-/// Hint the cache lines `fill_window` will read for window (`j`, `start`); a no-op off x86.
+/// Hint the cache lines `fill_window` will read for the window at `span`; a no-op off x86.
 #[inline(always)]
-fn prefetch_window(steps: &Steps<'_>, table: &Table<'_>, k: usize, (j, start): (usize, usize)) {
-    let src = table.source[j] as usize;
-    let base = steps.offsets[src] as usize;
-    let n = k.min(steps.offsets[src + 1] as usize - base - start);
-    let g = base + start;
-    let lab = table.label_start[j] as usize;
+fn prefetch_window(steps: &Steps<'_>, span: Span) {
+    let Span {
+        start, g, n, lab, ..
+    } = span;
     prefetch(&steps.obs[g * steps.obs_dim..(g + n) * steps.obs_dim]);
     prefetch(&steps.act[g * steps.act_dim..(g + n) * steps.act_dim]);
     prefetch(&steps.rewards[g..g + n]);
@@ -290,21 +308,21 @@ pub fn sample_batch(
         .into_par_iter()
         .enumerate()
         .for_each(|(gi, (st, ac, rt, ct, rw, cs, ts, mk, ec))| {
-            let mut draws = [(0usize, 0usize); GROUP];
+            let mut spans = [Span::default(); GROUP];
             let here = ec.len();
-            for (w, d) in draws[..here].iter_mut().enumerate() {
-                *d = draw(steps, table, cdf, k, mode, seed, batch, (gi * g + w) as u64);
+            for (w, sp) in spans[..here].iter_mut().enumerate() {
+                let d = draw(steps, table, cdf, k, mode, seed, batch, (gi * g + w) as u64);
+                *sp = locate(steps, table, k, d);
             }
             for w in 0..here {
                 if w + AHEAD < here {
-                    prefetch_window(steps, table, k, draws[w + AHEAD]);
+                    prefetch_window(steps, spans[w + AHEAD]);
                 }
                 let rows = |x: usize| w * k * x..(w + 1) * k * x;
                 fill_window(
                     steps,
                     table,
-                    k,
-                    draws[w],
+                    spans[w],
                     Window {
                         states: &mut st[rows(s_dim)],
                         actions: &mut ac[rows(a_dim)],

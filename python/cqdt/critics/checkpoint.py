@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from cqdt.critics.config import CPQConfig
 from cqdt.errors import CheckpointError
 from cqdt.io import atomic_path, atomic_write_text
 
@@ -48,8 +49,6 @@ def meta_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     Both sides go through JSON first, so a tuple in memory equals its list on disk. A
     config field missing on one side is its default there: a run saved before the field
     existed ran with the default behaviour."""
-    from cqdt.critics.config import CPQConfig
-
     old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))
     defaults = json.loads(json.dumps(dataclasses.asdict(CPQConfig())))
     diffs = []
