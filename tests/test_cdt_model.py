@@ -317,3 +317,35 @@ def test_softmax_dropout_in_place_on_intermediate_scores_matches_leaf_path() -> 
     w_leaf.backward(torch.ones_like(w_leaf))
     assert torch.equal(w.detach(), w_leaf.detach())
     torch.testing.assert_close(q.grad, leaf.grad)
+
+
+@pytest.mark.parametrize(
+    "queries",
+    [
+        torch.arange(24).view(6, 4)[:, 2:].reshape(-1),  # state + action tokens: a slice
+        torch.arange(24).view(6, 4)[:, 1],  # one token per step: a slice
+        torch.tensor([23]),  # the last token alone: an index
+        torch.tensor([0, 5, 6, 13]),  # anything else: an index
+    ],
+)
+def test_row_selection_equals_indexing_with_gradients(queries: torch.Tensor) -> None:
+    from cqdt.models.cdt import _rows
+
+    x = torch.randn(3, 24, 5, requires_grad=True)
+    g = torch.randn(3, queries.shape[0], 5)
+    (grad_want,) = torch.autograd.grad((x[:, queries] * g).sum(), x)
+    got = _rows(x, queries)
+    (grad_got,) = torch.autograd.grad((got * g).sum(), x)
+    assert torch.equal(got, x[:, queries])
+    assert torch.equal(grad_got, grad_want)
+
+
+def test_heads_first_splits_projections_per_head() -> None:
+    from cqdt.models.cdt import _heads_first
+
+    proj = torch.randn(2, 7, 3 * 12)
+    q, k, v = _heads_first(proj, 3, 4)
+    want = proj.view(2, 7, 3, 4, 3).unbind(2)
+    for got, ref in zip((q, k, v), want, strict=True):
+        assert got.is_contiguous()
+        assert torch.equal(got, ref.transpose(1, 2))

@@ -45,24 +45,46 @@ class CausalSelfAttention(nn.Module):
     def forward(self, x: Tensor, queries: Tensor | None = None) -> Tensor:
         """Attend from every token, or only from the token positions `queries` (int64 [M]):
         then only those rows are projected to queries and returned ([B,M,D])."""
-        b, n, d = x.shape
-        heads, hd = self.num_heads, d // self.num_heads
+        b, _, d = x.shape
+        heads = self.num_heads
         if queries is None:
-            q, k, v = self.qkv(x).view(b, n, 3, heads, hd).unbind(2)
+            q, k, v = _heads_first(self.qkv(x), 3, heads)
         else:
             w, bias = self.qkv.weight, self.qkv.bias
-            q = F.linear(x[:, queries], w[:d], bias[:d]).view(b, -1, heads, hd)
-            k, v = F.linear(x, w[d:], bias[d:]).view(b, n, 2, heads, hd).unbind(2)
-        y = causal_attention(
-            q.transpose(1, 2),
-            k.transpose(1, 2),
-            v.transpose(1, 2),
-            self.dropout,
-            self.training,
-            queries,
-        )
-        out: Tensor = self.out(y.transpose(1, 2).reshape(b, q.shape[1], d))
+            (q,) = _heads_first(F.linear(_rows(x, queries), w[:d], bias[:d]), 1, heads)
+            k, v = _heads_first(F.linear(x, w[d:], bias[d:]), 2, heads)
+        y = causal_attention(q, k, v, self.dropout, self.training, queries)
+        out: Tensor = self.out(y.transpose(1, 2).reshape(b, q.shape[2], d))
         return out
+
+
+def _heads_first(proj: Tensor, parts: int, heads: int) -> tuple[Tensor, ...]:
+    """[B,N,parts·D] projections as `parts` tensors [B,H,N,D/H], each contiguous.
+
+    One copy into [parts,B,H,N,D/H] serves every part, so attention's batched matmuls read
+    them without a copy of their own, and the backward pass gathers the parts' gradients
+    with one stack instead of a stack plus a copy per part.
+    """
+    b, n, width = proj.shape
+    hd = width // parts // heads
+    grouped = proj.view(b, n, parts, heads, hd).permute(2, 0, 3, 1, 4).contiguous()
+    return tuple(grouped.unbind(0))
+
+
+def _rows(x: Tensor, queries: Tensor) -> Tensor:
+    """x[:, queries]; a strided slice when the queries are one contiguous run of every
+    4-token step (the state and action tokens), which is cheaper to copy and to scatter
+    back than an index."""
+    b, n, d = x.shape
+    m = queries.shape[0]
+    if n % 4 == 0 and m % (n // 4) == 0 and m // (n // 4) in (1, 2):
+        per = m // (n // 4)
+        first = int(queries[0])
+        if 0 <= first <= 4 - per and torch.equal(
+            queries, (torch.arange(n // 4).view(-1, 1) * 4 + first + torch.arange(per)).view(-1)
+        ):
+            return x.view(b, n // 4, 4, d)[:, :, first : first + per].reshape(b, m, d)
+    return x[:, queries]
 
 
 class Block(nn.Module):
@@ -80,7 +102,7 @@ class Block(nn.Module):
         """All tokens, or only the rows `queries` (the last block needs no others)."""
         h = self.attn(self.ln1(x), queries)
         x = residual_dropout(
-            x if queries is None else x[:, queries], h, self.resid_dropout, self.training
+            x if queries is None else _rows(x, queries), h, self.resid_dropout, self.training
         )
         return residual_dropout(x, self.mlp(self.ln2(x)), self.resid_dropout, self.training)
 
