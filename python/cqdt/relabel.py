@@ -100,8 +100,9 @@ def joint_relabel(
     o = vector("offsets", offsets, np.int64)
     mode = "separate" if separate else ("reward_only" if reward_only else "joint")
     # One critic row: κ selection is trivial, the original suffix sums are discarded.
-    _, _, _, rtg, ctg, _ = _relabel.label_trajectories(r, c, qr, qc, o, mode, threads(num_threads))
-    return rtg, ctg
+    rtg, ctg, _, _ = _relabel.label_trajectories(r, c, qr, qc, o, mode, threads(num_threads))
+    n = r.shape[0]
+    return rtg[n:], ctg[n:]
 
 
 def select_kappa(q_c_first: Any, cost_returns: Any) -> np.ndarray:
@@ -235,12 +236,11 @@ def relabel_dataset(
             raise InvalidDatasetError(
                 f"q_c: expected {qr.shape[0]} rows (one per kappa, like q_r), got {qc.shape[0]}"
             )
-        # One Rust call: suffix sums, κ selection (Alg. 1 l. 8), Algorithm 2.
-        rtg0, ctg0, kappa, rtg1, ctg1, changed = _relabel.label_trajectories(
+        # One Rust call: suffix sums, κ selection (Alg. 1 l. 8), Algorithm 2, written as
+        # the label rows [plain | relabeled] (2N each) that the table indexes.
+        rtg_labels, ctg_labels, kappa, changed = _relabel.label_trajectories(
             rewards, costs, qr, qc, offsets, mode, nt
         )
-        rtg_labels = np.concatenate([rtg0, rtg1])
-        ctg_labels = np.concatenate([ctg0, ctg1])
     rows = [_rows(np.arange(n_raw), starts, KIND_ORIGINAL, np.full(n_raw, -1))]
     if mode != "none":
         keep = np.ones(n_raw, bool) if keep_unchanged else changed > 0

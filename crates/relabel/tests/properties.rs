@@ -66,10 +66,10 @@ proptest! {
         for mode in [Mode::Joint, Mode::Separate, Mode::RewardOnly] {
             let want = relabel_all(&r, &c, &q_r, &q_c, 3, &off, &kappa, mode).unwrap();
             let got = label_all(&r, &c, &q_r, &q_c, 3, &off, mode).unwrap();
-            prop_assert_eq!(&got.rtg, &rtg);
-            prop_assert_eq!(&got.ctg, &ctg);
+            prop_assert_eq!(got.rtg(), &rtg[..]);
+            prop_assert_eq!(got.ctg(), &ctg[..]);
             prop_assert_eq!(&got.kappa, &kappa);
-            prop_assert_eq!(&got.relabeled, &want);
+            prop_assert_eq!(&got.relabeled(), &want);
         }
     }
 
@@ -124,8 +124,8 @@ proptest! {
         let fused = label_all(&r, &c, &q_r, &q_c, 2, &off, Mode::Joint).unwrap();
         let rtg = returns_to_go(&r, &off).unwrap();
         let ctg = returns_to_go(&c, &off).unwrap();
-        prop_assert_eq!(&fused.rtg, &rtg);
-        prop_assert_eq!(&fused.ctg, &ctg);
+        prop_assert_eq!(fused.rtg(), &rtg[..]);
+        prop_assert_eq!(fused.ctg(), &ctg[..]);
         let n_traj = off.len() - 1;
         let mut first = vec![0f32; 2 * n_traj];
         for k in 0..2 {
@@ -137,7 +137,7 @@ proptest! {
         let kappa = select_kappa(&first, 2, &c0).unwrap();
         prop_assert_eq!(&fused.kappa, &kappa);
         let parts = relabel_all(&r, &c, &q_r, &q_c, 2, &off, &kappa, Mode::Joint).unwrap();
-        prop_assert_eq!(fused.relabeled, parts);
+        prop_assert_eq!(fused.relabeled(), parts);
     }
 
     #[test]

@@ -121,8 +121,6 @@ fn label_trajectories<'py>(
     F32Array<'py>,
     F32Array<'py>,
     Bound<'py, PyArray1<i64>>,
-    F32Array<'py>,
-    F32Array<'py>,
     Bound<'py, PyArray1<i64>>,
 )> {
     let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
@@ -134,12 +132,10 @@ fn label_trajectories<'py>(
         .detach(|| install(num_threads, || relabel::label_all(r, c, qr, qc, m, o, mode)))
         .map_err(|e| to_py(py, e))?;
     Ok((
-        out.rtg.into_pyarray(py),
-        out.ctg.into_pyarray(py),
+        out.rtg_labels.into_pyarray(py),
+        out.ctg_labels.into_pyarray(py),
         out.kappa.into_pyarray(py),
-        out.relabeled.rtg.into_pyarray(py),
-        out.relabeled.ctg.into_pyarray(py),
-        out.relabeled.changed.into_pyarray(py),
+        out.changed.into_pyarray(py),
     ))
 }
 
