@@ -76,47 +76,56 @@ pub fn label_all(
     let (mut rtg_labels, mut ctg_labels) = (uninit_f32(2 * n), uninit_f32(2 * n));
     let (rtg, new_r) = rtg_labels.split_at_mut(n);
     let (ctg, new_c) = ctg_labels.split_at_mut(n);
-    let mut trajs: Vec<Traj<'_>> = split_mut(rtg, offsets)
+    // Outputs are split per block, and per trajectory only inside the block's task, so no
+    // per-trajectory table is built up front (at 10M steps that was ~10 MB of fresh memory).
+    let bounds: Vec<i64> = (0..n_traj)
+        .step_by(TRAJ_BLOCK)
+        .chain([n_traj])
+        .map(|j| offsets[j])
+        .collect();
+    let blocks: Vec<Outs<'_>> = split_mut(rtg, &bounds)
         .into_iter()
-        .zip(split_mut(ctg, offsets))
+        .zip(split_mut(ctg, &bounds))
         .zip(
-            split_mut(new_r, offsets)
+            split_mut(new_r, &bounds)
                 .into_iter()
-                .zip(split_mut(new_c, offsets)),
+                .zip(split_mut(new_c, &bounds)),
         )
-        .enumerate()
-        .map(|(j, ((rtg, ctg), (new_r, new_c)))| {
-            let (a, b) = (offsets[j] as usize, offsets[j + 1] as usize);
-            let row = kappa[j] as usize * n;
-            Traj {
-                r: &rewards[a..b],
-                c: &costs[a..b],
-                qr: &q_r[row + a..row + b],
-                qc: &q_c[row + a..row + b],
-                rtg,
-                ctg,
-                new_r,
-                new_c,
-            }
+        .map(|((rtg, ctg), (new_r, new_c))| Outs {
+            rtg,
+            ctg,
+            new_r,
+            new_c,
         })
         .collect();
     let mut changed = vec![0i64; n_traj];
-    trajs
-        .par_chunks_mut(TRAJ_BLOCK)
+    blocks
+        .into_par_iter()
         .zip(changed.par_chunks_mut(TRAJ_BLOCK))
-        .for_each(|(ts, out)| {
+        .enumerate()
+        .for_each(|(b, (mut outs, changed))| {
             // Last trajectory first: each walk runs back to front, so the block is read and
             // written as one descending stream that the prefetchers can follow (walking the
             // block front to back measured 20-50% slower at 10M steps).
-            for (t, o) in ts.iter_mut().zip(out.iter_mut()).rev() {
+            let first = b * TRAJ_BLOCK;
+            for (i, o) in changed.iter_mut().enumerate().rev() {
+                let j = first + i;
+                let (a, e) = (offsets[j] as usize, offsets[j + 1] as usize);
+                let row = kappa[j] as usize * n;
+                let mut t = Traj {
+                    r: &rewards[a..e],
+                    c: &costs[a..e],
+                    qr: &q_r[row + a..row + e],
+                    qc: &q_c[row + a..row + e],
+                    out: outs.split_last(e - a),
+                };
                 *o = match mode {
-                    Mode::Joint => label_one::<0>(t),
-                    Mode::Separate => label_one::<1>(t),
-                    Mode::RewardOnly => label_one::<2>(t),
+                    Mode::Joint => label_one::<0>(&mut t),
+                    Mode::Separate => label_one::<1>(&mut t),
+                    Mode::RewardOnly => label_one::<2>(&mut t),
                 };
             }
         });
-    drop(trajs);
     // SAFETY: the offsets partition 0..n into non-empty trajectories (check_inputs), and
     // `label_one` writes every step of each one, in both halves (`start` then `step` down
     // to 0).
@@ -164,16 +173,39 @@ fn cost_totals(costs: &[f32], offsets: &[i64]) -> Vec<f32> {
     c0
 }
 
+/// Four label output slices: a block's, or one trajectory's.
+struct Outs<'a> {
+    rtg: &'a mut [MaybeUninit<f32>],
+    ctg: &'a mut [MaybeUninit<f32>],
+    new_r: &'a mut [MaybeUninit<f32>],
+    new_c: &'a mut [MaybeUninit<f32>],
+}
+
+impl<'a> Outs<'a> {
+    /// Split off the last `len` steps (the block's last trajectory not yet walked).
+    fn split_last(&mut self, len: usize) -> Outs<'a> {
+        fn tail<'a>(s: &mut &'a mut [MaybeUninit<f32>], len: usize) -> &'a mut [MaybeUninit<f32>] {
+            let keep = s.len() - len;
+            let (head, tail) = std::mem::take(s).split_at_mut(keep);
+            *s = head;
+            tail
+        }
+        Outs {
+            rtg: tail(&mut self.rtg, len),
+            ctg: tail(&mut self.ctg, len),
+            new_r: tail(&mut self.new_r, len),
+            new_c: tail(&mut self.new_c, len),
+        }
+    }
+}
+
 /// One trajectory's inputs (critic row already chosen) and its four label outputs.
 struct Traj<'a> {
     r: &'a [f32],
     c: &'a [f32],
     qr: &'a [f32],
     qc: &'a [f32],
-    rtg: &'a mut [MaybeUninit<f32>],
-    ctg: &'a mut [MaybeUninit<f32>],
-    new_r: &'a mut [MaybeUninit<f32>],
-    new_c: &'a mut [MaybeUninit<f32>],
+    out: Outs<'a>,
 }
 
 /// The running values of one backward walk: plain sums and relabeled labels at t.
@@ -198,10 +230,10 @@ impl Traj<'_> {
             next_c: self.c[i],
             changed: 0,
         };
-        self.rtg[i].write(w.sum_r);
-        self.ctg[i].write(w.sum_c);
-        self.new_r[i].write(w.next_r);
-        self.new_c[i].write(w.next_c);
+        self.out.rtg[i].write(w.sum_r);
+        self.out.ctg[i].write(w.sum_c);
+        self.out.new_r[i].write(w.next_r);
+        self.out.new_c[i].write(w.next_c);
     }
 
     /// Step i = t − 1 < T − 1, exactly as `returns_to_go` and `relabel_loop` compute it.
@@ -210,14 +242,14 @@ impl Traj<'_> {
         let (ri, ci) = (self.r[i], self.c[i]);
         w.sum_r += ri;
         w.sum_c += ci;
-        self.rtg[i].write(w.sum_r);
-        self.ctg[i].write(w.sum_c);
+        self.out.rtg[i].write(w.sum_r);
+        self.out.ctg[i].write(w.sum_c);
         let (new_r, new_c, hit) =
             relabel_step::<MODE>(ri, ci, self.qr[i + 1], self.qc[i + 1], w.next_r, w.next_c);
         w.changed += usize::from(hit);
         (w.next_r, w.next_c) = (new_r, new_c);
-        self.new_r[i].write(w.next_r);
-        self.new_c[i].write(w.next_c);
+        self.out.new_r[i].write(w.next_r);
+        self.out.new_c[i].write(w.next_c);
     }
 }
 
