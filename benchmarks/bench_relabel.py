@@ -2,7 +2,8 @@
 
 Prints JSON. For N steps of synthetic AntRun-shaped data (obs 33, act 8, trajectories of
 200 steps, binary costs), it times:
-  split: episode offsets + RTG + CTG + joint relabel (cqdt) vs
+  split: episode offsets + RTG + CTG + joint relabel (cqdt) with one critic row (and, for
+    reference, with 10 rows, where κ selection has a real choice and needs C_0) vs
     (a) a per-step Python pipeline in the style of OSRL's `process_sequence_dataset`
         (list appends per step, Python reverse cumsums, a Python Algorithm 2 loop), run on a
         slice of `--python-steps` steps and scaled linearly to N (reported as such), and
@@ -135,6 +136,11 @@ def bench(n_steps: int, args: argparse.Namespace) -> dict[str, Any]:
     q_c = (ctg + rng.normal(0, 2, n)).astype(np.float32)
     q_r2, q_c2 = q_r[None, :], q_c[None, :]
     t_rust = best_time(lambda: rust_split_relabel(d, q_r2, q_c2), args.repeat)
+    # With one critic, κ selection has nothing to choose and the C_0 pass is skipped; the
+    # paper's m = 10 critics (rows shifted so the choice is real) pay for it.
+    shifts = np.linspace(-5, 5, 10, dtype=np.float32)[:, None]
+    q_r10, q_c10 = q_r[None, :] + shifts, q_c[None, :] - shifts
+    t_rust10 = best_time(lambda: rust_split_relabel(d, q_r10, q_c10), args.repeat)
     t_full = best_time(
         lambda: cqdt.relabel_dataset(d, q_r2, q_c2, pf_method="paper", seed=0), args.repeat
     )
@@ -186,6 +192,7 @@ def bench(n_steps: int, args: argparse.Namespace) -> dict[str, Any]:
         "steps": n,
         "trajectories": len(off) - 1,
         "split_relabel_s": t_rust,
+        "split_relabel_10_critics_s": t_rust10,
         "relabel_dataset_full_s": t_full,
         "python_per_step_s_scaled": t_py,
         "python_slice_steps": m,

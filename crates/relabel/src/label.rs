@@ -47,7 +47,8 @@ impl Labeled {
 
 /// Original suffix sums, κ selection and relabeling: everything after the critics.
 ///
-/// After a pass for the trajectory cost totals (κ selection needs C_0), one backward pass
+/// After a pass for the trajectory cost totals (κ selection needs C_0; with one critic
+/// there is nothing to select and the pass is skipped), one backward pass
 /// per trajectory produces all four label sequences: the plain sums and Algorithm 2 share their
 /// loads and their dependency chains overlap, and the outputs are never zero-filled first.
 /// Results are bit-identical to `returns_to_go` plus [`relabel_all`] (a property test).
@@ -63,14 +64,19 @@ pub fn label_all(
     check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
     let n = rewards.len();
     let n_traj = offsets.len() - 1;
-    let c0 = cost_totals(costs, offsets);
-    let mut first = vec![0.0f32; m * n_traj];
-    for k in 0..m {
-        for j in 0..n_traj {
-            first[k * n_traj + j] = q_c[k * n + offsets[j] as usize];
+    let kappa = if m == 1 {
+        // One critic: line 8's argmin has nothing to choose, so C_0 is not needed.
+        vec![0i64; n_traj]
+    } else {
+        let c0 = cost_totals(costs, offsets);
+        let mut first = vec![0.0f32; m * n_traj];
+        for k in 0..m {
+            for j in 0..n_traj {
+                first[k * n_traj + j] = q_c[k * n + offsets[j] as usize];
+            }
         }
-    }
-    let kappa = select_kappa(&first, m, &c0)?;
+        select_kappa(&first, m, &c0)?
+    };
     // Two buffers of 2N, [plain | relabeled]: the layout the dataset table indexes, and
     // two fresh allocations instead of four (10-20% faster at 1M-10M steps, A/B).
     let (mut rtg_labels, mut ctg_labels) = (uninit_f32(2 * n), uninit_f32(2 * n));
