@@ -90,3 +90,27 @@ def test_cli_reports_cqdt_errors_without_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert "expected arrays 'q_r' and 'q_c'" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_keep_freed_memory_stops_page_faults_on_reallocation():
+    import resource
+
+    from cqdt.runtime import keep_freed_memory
+
+    def faults_per_cycle(cycles: int = 12) -> float:
+        np.ones(1 << 23).sum()  # warm: the first cycle may fault either way
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(cycles):
+            np.ones(1 << 23).sum()  # 64 MiB allocated, touched and freed
+        return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / cycles
+
+    try:
+        if not keep_freed_memory(False):
+            pytest.skip("no glibc mallopt here")
+        default = faults_per_cycle()
+        assert keep_freed_memory(True)
+        kept = faults_per_cycle()
+    finally:
+        keep_freed_memory(True)
+    assert default >= 16  # a fresh mapping per cycle: at least one fault per 2 MiB page
+    assert kept < default / 8

@@ -81,6 +81,9 @@ class TrainConfig:
     compile: bool = field(False, "torch.compile the training step")
     bf16: Literal["auto", "on", "off"] = field("auto", "bf16 autocast (auto: CPU with bf16)")
     num_threads: int = field(0, "torch threads (0: leave torch's default)")
+    keep_freed_memory: bool = field(
+        True, "CPU: glibc keeps freed blocks for reuse, so steps do not fault (process-wide)"
+    )
 
 
 PRESETS: dict[str, dict[str, object]] = {

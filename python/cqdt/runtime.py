@@ -43,3 +43,38 @@ def default_num_threads() -> int:
     if env:
         return max(1, int(env))
     return os.cpu_count() or 1
+
+
+# glibc mallopt parameters (malloc.h).
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_THRESHOLD = -3
+_KEEP_BYTES = 1 << 30
+
+
+def keep_freed_memory(enabled: bool = True) -> bool:
+    """Make glibc keep freed blocks of up to 1 GiB for reuse instead of unmapping them.
+
+    Why: a training step allocates and frees the same large activations every time. By
+    default glibc serves blocks over its mmap threshold (at most 32 MiB) with fresh
+    mappings and returns freed heap tops to the kernel, so each step faults in and the
+    kernel zero-fills its activations again: about 5000 page faults per CDT step at batch
+    256 (measured). With this, steady-state steps fault nothing; the process keeps its
+    peak working set. Process-wide; `enabled=False` restores glibc's defaults. Returns
+    False where there is no glibc (nothing is changed).
+    """
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        libc = ctypes.CDLL(name)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    mmap_threshold = _KEEP_BYTES if enabled else 128 * 1024
+    trim_threshold = 2 * _KEEP_BYTES if enabled else 128 * 1024
+    return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(
+        mallopt(_M_TRIM_THRESHOLD, trim_threshold)
+    )

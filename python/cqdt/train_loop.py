@@ -20,7 +20,7 @@ from torch import Tensor
 
 from cqdt.models.cdt import CDT, gaussian_terms
 from cqdt.presets import TrainConfig
-from cqdt.runtime import cpu_supports_bf16
+from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
 
 BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", "mask", "costs")
 
@@ -113,6 +113,8 @@ class CDTTrainer:
     def __init__(self, model: CDT, cfg: TrainConfig, device: torch.device) -> None:
         self.cfg = cfg
         self.device = device
+        if device.type == "cpu" and cfg.keep_freed_memory:
+            keep_freed_memory()
         self.model = model.to(device)
         self.optim = _adamw(self.model.parameters(), cfg, device)
         warmup = max(1, cfg.warmup_steps)
