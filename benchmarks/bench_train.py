@@ -1,10 +1,13 @@
 """CDT update speed: cqdt's training step against an OSRL-pattern step, same process; JSON out.
 
-(a) cqdt: Rust `SequenceSampler` batch -> `torch.from_numpy`, SDPA attention, bf16 autocast
-    when the CPU has native bf16, optional `torch.compile`, fused AdamW.
+(a) cqdt: Rust `SequenceSampler` batch -> `torch.from_numpy`, explicit attention with the
+    fused Rust dropout on CPU, bf16 autocast when the CPU has native bf16, optional
+    `torch.compile`, fused AdamW, freed memory kept for reuse (`keep_freed_memory`).
 (b) OSRL pattern: same architecture and sizes, fp32 eager, `nn.MultiheadAttention` with
     causal + key-padding masks, `torch.distributions.Normal`, per-sample Python window
-    slicing (`np.random.choice(p)` + `random.randint`) collated by a `DataLoader`, AdamW.
+    slicing (`np.random.choice(p)` + `random.randint`) collated by a `DataLoader`, AdamW,
+    glibc's allocator defaults (as OSRL runs); and the same step with (a)'s allocator
+    setting (`osrl_kept_memory`), to separate that setting from the rest.
 Also: an fp32-eager vs fast-path loss curve on identical batches, and one 20-episode
 CarCircle evaluation with batched envs vs one env at a time.
 
@@ -29,7 +32,7 @@ from torch.utils.data import DataLoader, IterableDataset
 import cqdt
 from cqdt.pipeline import packaged_dataset
 from cqdt.presets import preset
-from cqdt.runtime import cpu_supports_bf16
+from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
 
 K = 10
@@ -161,8 +164,13 @@ def _timed(fn: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - t0
 
 
-def osrl_stepper(data, offsets, batch: int):  # type: ignore[no-untyped-def]
-    """A closure doing one OSRL-pattern update; returns (data seconds, model seconds)."""
+def osrl_stepper(data, offsets, batch: int, kept_memory: bool = False):  # type: ignore[no-untyped-def]
+    """A closure doing one OSRL-pattern update; returns (data seconds, model seconds).
+
+    By default it runs under glibc's allocator defaults, as OSRL does; `kept_memory` gives
+    it cqdt's `keep_freed_memory` setting instead (the setting is process-wide, so each
+    stepper sets its own before every step).
+    """
     torch.manual_seed(0)
     model = OsrlCDT(8, 2, 300)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4)
@@ -171,6 +179,7 @@ def osrl_stepper(data, offsets, batch: int):  # type: ignore[no-untyped-def]
     it = iter(DataLoader(OsrlWindows(data, offsets), batch_size=batch, num_workers=0))
 
     def step() -> tuple[float, float]:
+        keep_freed_memory(kept_memory)
         b, d = _timed(lambda: [x.float() if x.dtype == torch.float64 else x for x in next(it)])
         _, m = _timed(lambda: osrl_step(model, opt, log_t, t_opt, b))
         return d, m
@@ -186,6 +195,7 @@ def cqdt_stepper(relabeled, batch: int, compile_: bool):  # type: ignore[no-unty
     sampler = cqdt.SequenceSampler(relabeled, K, seed=0, weights="cost_linear", window="osrl")
 
     def step() -> tuple[float, float]:
+        keep_freed_memory(cfg.keep_freed_memory)
         b, d = _timed(lambda: batch_to_tensors(sampler.sample(batch), torch.device("cpu")))
         _, m = _timed(lambda: float(trainer.step(b)["train/loss"]))
         return d, m
@@ -292,13 +302,15 @@ def main() -> None:
         steps = args.steps if b <= 512 else max(2, args.steps // 3)
         steppers = {
             "osrl": osrl_stepper(data, offsets, b),
+            "osrl_kept_memory": osrl_stepper(data, offsets, b, kept_memory=True),
             "cqdt_eager": cqdt_stepper(relabeled, b, False),
         }
         if args.compile:
             steppers["cqdt_compiled"] = cqdt_stepper(relabeled, b, True)
         row = bench_interleaved(steppers, steps, warmup=3 if args.compile else 1)
-        best = max(v["steps_per_s"] for k, v in row.items() if k != "osrl")
+        best = max(v["steps_per_s"] for k, v in row.items() if not k.startswith("osrl"))
         row["speedup_vs_osrl"] = best / row["osrl"]["steps_per_s"]
+        row["speedup_vs_osrl_kept_memory"] = best / row["osrl_kept_memory"]["steps_per_s"]
         row["steps_timed"] = steps
         res[f"batch_{b}"] = row
     if args.curve_steps:
