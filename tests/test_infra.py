@@ -92,25 +92,34 @@ def test_cli_reports_cqdt_errors_without_traceback(tmp_path):
     assert "expected arrays 'q_r' and 'q_c'" in proc.stderr and "Traceback" not in proc.stderr
 
 
+_FAULTS_SCRIPT = """
+import resource, sys
+import numpy as np
+from cqdt.runtime import keep_freed_memory
+
+def faults_per_cycle(cycles=12):
+    np.ones(1 << 23).sum()  # warm: the first cycle may fault either way
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(cycles):
+        np.ones(1 << 23).sum()  # 64 MiB allocated, touched and freed
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / cycles
+
+if not keep_freed_memory(False):
+    print("skip")
+    sys.exit()
+default = faults_per_cycle()
+keep_freed_memory(True)
+print(default, faults_per_cycle())
+"""
+
+
 def test_keep_freed_memory_stops_page_faults_on_reallocation():
-    import resource
-
-    from cqdt.runtime import keep_freed_memory
-
-    def faults_per_cycle(cycles: int = 12) -> float:
-        np.ones(1 << 23).sum()  # warm: the first cycle may fault either way
-        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        for _ in range(cycles):
-            np.ones(1 << 23).sum()  # 64 MiB allocated, touched and freed
-        return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / cycles
-
-    try:
-        if not keep_freed_memory(False):
-            pytest.skip("no glibc mallopt here")
-        default = faults_per_cycle()
-        assert keep_freed_memory(True)
-        kept = faults_per_cycle()
-    finally:
-        keep_freed_memory(True)
+    # A fresh process: this one's heap already holds whatever earlier tests kept.
+    out = subprocess.run(
+        [sys.executable, "-c", _FAULTS_SCRIPT], capture_output=True, text=True, check=True
+    ).stdout.split()
+    if out == ["skip"]:
+        pytest.skip("no glibc mallopt here")
+    default, kept = map(float, out)
     assert default >= 16  # a fresh mapping per cycle: at least one fault per 2 MiB page
     assert kept < default / 8
