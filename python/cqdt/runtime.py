@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import random
 from typing import Any
@@ -49,6 +50,23 @@ def default_num_threads() -> int:
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 _KEEP_BYTES = 1 << 30
+_GLIBC_DEFAULT_BYTES = 128 * 1024
+
+
+@functools.cache
+def _mallopt() -> Any:
+    """glibc's `mallopt`, or None where there is none (looked up once: `find_library` may
+    run `ldconfig`)."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return None
+    try:
+        return ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError):
+        return None
 
 
 def keep_freed_memory(enabled: bool = True) -> bool:
@@ -58,23 +76,15 @@ def keep_freed_memory(enabled: bool = True) -> bool:
     default glibc serves blocks over its mmap threshold (at most 32 MiB) with fresh
     mappings and returns freed heap tops to the kernel, so each step faults in and the
     kernel zero-fills its activations again: about 5000 page faults per CDT step at batch
-    256 (measured). With this, steady-state steps fault nothing; the process keeps its
-    peak working set. Process-wide; `enabled=False` restores glibc's defaults. Returns
-    False where there is no glibc (nothing is changed).
+    256, and about 100 with this (measured). The process keeps its peak working set.
+    Process-wide; `enabled=False` sets glibc's default values back (its dynamic mmap
+    threshold stays off). Returns False where there is no glibc (nothing is changed).
     """
-    import ctypes
-    import ctypes.util
-
-    name = ctypes.util.find_library("c")
-    if name is None:
+    mallopt = _mallopt()
+    if mallopt is None:
         return False
-    try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return False
-    mmap_threshold = _KEEP_BYTES if enabled else 128 * 1024
-    trim_threshold = 2 * _KEEP_BYTES if enabled else 128 * 1024
+    mmap_threshold = _KEEP_BYTES if enabled else _GLIBC_DEFAULT_BYTES
+    trim_threshold = 2 * _KEEP_BYTES if enabled else _GLIBC_DEFAULT_BYTES
     return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(
         mallopt(_M_TRIM_THRESHOLD, trim_threshold)
     )

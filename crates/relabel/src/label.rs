@@ -48,10 +48,10 @@ impl Labeled {
 /// Original suffix sums, κ selection and relabeling: everything after the critics.
 ///
 /// After a pass for the trajectory cost totals (κ selection needs C_0; with one critic
-/// there is nothing to select and the pass is skipped), one backward pass
-/// per trajectory produces all four label sequences: the plain sums and Algorithm 2 share their
-/// loads and their dependency chains overlap, and the outputs are never zero-filled first.
-/// Results are bit-identical to `returns_to_go` plus [`relabel_all`] (a property test).
+/// there is nothing to select and the pass is skipped), one backward pass per trajectory
+/// produces all four label sequences: the plain sums and Algorithm 2 share their loads and
+/// their dependency chains overlap, and the outputs are never zero-filled first. Results
+/// are bit-identical to `returns_to_go` plus [`relabel_all`] (a property test).
 pub fn label_all(
     rewards: &[f32],
     costs: &[f32],
