@@ -24,7 +24,7 @@ import torch
 from cqdt.critics.config import CPQConfig
 from cqdt.critics.cpq import Batch, CPQModel, CPQOptimizers, cpq_step
 from cqdt.critics.vae import calibrate_threshold
-from cqdt.runtime import cpu_supports_bf16
+from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
 
 OBS_DIM, ACT_DIM, T = 8, 2, 300
 
@@ -171,8 +171,14 @@ def main() -> None:
     parser.add_argument(
         "--penalty", choices=("paper", "osrl"), default="paper", help="CPQ penalty of the toy study"
     )
+    parser.add_argument(
+        "--glibc-defaults",
+        action="store_true",
+        help="time under glibc's allocator defaults instead of keep_freed_memory (as training)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory(not args.glibc_defaults)
     if args.toy_relabel:
         print(json.dumps(toy_relabel_study(args.toy_relabel, penalty=args.penalty), indent=2))
         return

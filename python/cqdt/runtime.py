@@ -50,7 +50,9 @@ def default_num_threads() -> int:
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_THRESHOLD = -3
 _KEEP_BYTES = 1 << 30
-_GLIBC_DEFAULT_BYTES = 128 * 1024
+# The ceiling of glibc's dynamic mmap threshold on 64-bit (DEFAULT_MMAP_THRESHOLD_MAX): where
+# a long run's threshold settles by default, with the trim threshold at twice it.
+_GLIBC_STEADY_BYTES = 32 << 20
 
 
 @functools.cache
@@ -77,14 +79,16 @@ def keep_freed_memory(enabled: bool = True) -> bool:
     mappings and returns freed heap tops to the kernel, so each step faults in and the
     kernel zero-fills its activations again: about 5000 page faults per CDT step at batch
     256, and about 100 with this (measured). The process keeps its peak working set.
-    Process-wide; `enabled=False` sets glibc's default values back (its dynamic mmap
-    threshold stays off). Returns False where there is no glibc (nothing is changed).
+    Process-wide. `enabled=False` sets the values glibc's own dynamic thresholds settle at
+    in a long run (32 MiB to map, 64 MiB to trim): once `mallopt` has been called glibc
+    no longer adjusts them itself, and its initial 128 KiB would be slower than its
+    defaults ever are. Returns False where there is no glibc (nothing is changed).
     """
     mallopt = _mallopt()
     if mallopt is None:
         return False
-    mmap_threshold = _KEEP_BYTES if enabled else _GLIBC_DEFAULT_BYTES
-    trim_threshold = 2 * _KEEP_BYTES if enabled else _GLIBC_DEFAULT_BYTES
+    mmap_threshold = _KEEP_BYTES if enabled else _GLIBC_STEADY_BYTES
+    trim_threshold = 2 * (_KEEP_BYTES if enabled else _GLIBC_STEADY_BYTES)
     return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(
         mallopt(_M_TRIM_THRESHOLD, trim_threshold)
     )

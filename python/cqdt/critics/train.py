@@ -32,7 +32,7 @@ from cqdt.critics.transitions import TRANSITION_KEYS, check_arrays, fingerprint
 from cqdt.critics.vae import calibrate_threshold
 from cqdt.errors import CheckpointError, ConfigError
 from cqdt.metrics import MetricsLogger
-from cqdt.runtime import cpu_supports_bf16, resolve_device, seed_everything
+from cqdt.runtime import cpu_supports_bf16, keep_freed_memory, resolve_device, seed_everything
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +156,8 @@ def _train(
             cfg.max_action,
         )
     dev = resolve_device(device)
+    if dev.type == "cpu" and cfg.keep_freed_memory:
+        keep_freed_memory()
     amp = resolve_amp(cfg.amp, dev)
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
