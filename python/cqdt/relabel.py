@@ -99,7 +99,8 @@ def joint_relabel(
     qc = vector("q_c", q_c, np.float32, n)[None, :]
     o = vector("offsets", offsets, np.int64)
     mode = "separate" if separate else ("reward_only" if reward_only else "joint")
-    # One critic row: κ selection is trivial, the original suffix sums are discarded.
+    # One critic row: κ selection is trivial. The results are views of the relabeled halves
+    # of the [plain | relabeled] label buffers (no copy; the plain halves stay allocated).
     rtg, ctg, _, _ = _relabel.label_trajectories(r, c, qr, qc, o, mode, threads(num_threads))
     n = r.shape[0]
     return rtg[n:], ctg[n:]
