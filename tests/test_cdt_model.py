@@ -296,7 +296,10 @@ def test_fused_residual_and_softmax_dropout_match_composed_ops(dtype: torch.dtyp
     m = mask_for(8, (5, 12, 12), 0.3)
     ref_scores = scores.detach().clone().requires_grad_()
     ref = (torch.softmax(ref_scores, -1, dtype=torch.float32) * m).to(dtype)
-    assert w.dtype == dtype and torch.equal(w, ref)
+    assert w.dtype == dtype and torch.equal(w == 0, ref == 0)  # the same mask
+    # The fused softmax's exp is within 2 ulp of torch's; bf16 may round either way then.
+    tol = 1e-6 if dtype == torch.float32 else 2**-8
+    torch.testing.assert_close(w, ref, rtol=tol, atol=0)
     gw = torch.randn(5, 12, 12).to(dtype)
     w.backward(gw)
     ref.backward(gw)

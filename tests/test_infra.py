@@ -123,3 +123,47 @@ def test_keep_freed_memory_stops_page_faults_on_reallocation():
     default, kept = map(float, out)
     assert default >= 16  # a fresh mapping per cycle: at least one fault per 2 MiB page
     assert kept < default / 8
+
+
+def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
+    # The kernels run on torch's OpenMP team when there is one (Linux wheels: libgomp);
+    # which threads run them must not change a single bit.
+    import torch
+
+    from cqdt import _relabel
+    from cqdt.runtime import share_openmp_team
+
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(300_007).astype(np.float32)
+    scores = rng.standard_normal(40 * 5000).astype(np.float32)
+    results = []
+    has_gomp = sys.platform == "linux" and "backend: OpenMP" in torch.__config__.parallel_info()
+    try:
+        for enabled in (True, False):
+            assert share_openmp_team(enabled) == (enabled and has_gomp)
+            dropped = np.empty_like(x)
+            _relabel.dropout_apply(x, dropped, 0.3, 9)
+            weights, probs = scores.copy(), np.empty_like(scores)
+            _relabel.softmax_dropout(weights, probs, 40, 0.1, 4)
+            grad = np.empty_like(scores)
+            _relabel.softmax_dropout_backward(x[: scores.size], probs, grad, 40, 0.1, 4)
+            results.append((dropped, weights, probs, grad))
+    finally:
+        share_openmp_team()
+    for on_team, on_rayon in zip(*results, strict=True):
+        assert np.array_equal(on_team, on_rayon)
+    assert np.allclose(results[0][2].reshape(-1, 40).sum(axis=1), 1.0, atol=1e-6)
+
+
+def test_softmax_kernel_rejects_bad_shapes():
+    from cqdt import _relabel
+
+    probs = np.empty(10, np.float32)
+    with pytest.raises(ValueError, match="row length"):
+        _relabel.softmax_dropout(np.zeros(10, np.float32), probs, 3, 0.1, 1)
+    with pytest.raises(ValueError, match="probs"):
+        _relabel.softmax_dropout(np.zeros(10, np.float32), probs[:5], 5, 0.1, 1)
+    with pytest.raises(ValueError, match="dropout probability"):
+        _relabel.softmax_dropout(np.zeros(10, np.float32), probs, 5, 1.0, 1)
+    with pytest.raises(ValueError, match="expected a 1-D"):
+        _relabel.softmax_dropout(np.zeros(10, np.float64), probs, 5, 0.1, 1)

@@ -57,6 +57,24 @@ def dropout_apply(
     residual: F32 | None = None,
     num_threads: int = 0,
 ) -> None: ...
+def softmax_dropout(
+    scores: npt.NDArray[Any],
+    probs: F32,
+    n: int,
+    p: float,
+    seed: int,
+    num_threads: int = 0,
+) -> None: ...
+def softmax_dropout_backward(
+    grad: npt.NDArray[Any],
+    probs: F32,
+    out: npt.NDArray[Any],
+    n: int,
+    p: float,
+    seed: int,
+    num_threads: int = 0,
+) -> None: ...
+def use_openmp_team(gomp_parallel: int) -> None: ...
 def validate_sampler(arrays: dict[str, Any]) -> None: ...
 def sample_windows_into(
     arrays: dict[str, Any],

@@ -92,3 +92,55 @@ def keep_freed_memory(enabled: bool = True) -> bool:
     return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(
         mallopt(_M_TRIM_THRESHOLD, trim_threshold)
     )
+
+
+def share_openmp_team(enabled: bool = True) -> bool:
+    """Run the Rust training kernels (dropout, attention softmax) on torch's OpenMP team.
+
+    Why: after each CPU op torch's OpenMP workers spin for milliseconds waiting for the
+    next one. A rayon pool started between two ops shares the cores with them, and on a
+    2-core machine the kernels ran about 2x slower inside a training step than alone
+    (measured); on torch's own team they find its workers awake. Needs torch's runtime
+    to be libgomp, loaded in this process (Linux wheels); elsewhere the kernels keep rayon.
+    Process-wide; results are the same either way. Returns whether the team is used.
+    """
+    from cqdt import _relabel
+
+    address = _gomp_parallel() if enabled else None
+    _relabel.use_openmp_team(address or 0)
+    return address is not None
+
+
+@functools.cache
+def _gomp_parallel() -> int | None:
+    """Address of `GOMP_parallel` in the libgomp torch has loaded, if it has one."""
+    import ctypes
+
+    import torch
+
+    if "parallel backend: OpenMP" not in torch.__config__.parallel_info():
+        return None
+    path = _loaded_library("libgomp")
+    if path is None:
+        return None
+    try:
+        # dlopen of a library already mapped returns that copy, not a second runtime.
+        symbol = ctypes.CDLL(path, mode=os.RTLD_NOLOAD).GOMP_parallel
+    except (OSError, AttributeError):
+        return None
+    address: int | None = ctypes.cast(symbol, ctypes.c_void_p).value
+    return address
+
+
+def _loaded_library(prefix: str) -> str | None:
+    """Path of a shared library whose file name starts with `prefix`, mapped in this process."""
+    try:
+        with open("/proc/self/maps") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        fields = line.split(maxsplit=5)
+        if len(fields) == 6 and os.path.basename(fields[5]).startswith(prefix):
+            return fields[5]
+    return None

@@ -4,6 +4,8 @@
 //! * [`relabel`]: Algorithm 2 (joint RTG/CTG relabeling), Ablation 1, QDT; κ selection.
 //! * [`pareto`]: PF(κ) queries and the paper's Algorithm 4; [`osrl_pf`]: OSRL's variant.
 //! * [`windows`]: Algorithm 5 consistent K-windows; [`sampler`]: parallel batch gather.
+//! * [`masks`], [`softmax`]: fused dropout and attention softmax for the CDT trainer;
+//!   [`team`] runs them on the host's OpenMP threads.
 //!
 //! The core is plain Rust (no PyO3), so `cargo test` needs no Python; the `python`
 //! feature adds the thin bindings in `python/`.
@@ -19,6 +21,8 @@ pub mod pool;
 pub mod relabel;
 pub mod rng;
 pub mod sampler;
+pub mod softmax;
+pub mod team;
 pub mod windows;
 
 #[cfg(feature = "python")]

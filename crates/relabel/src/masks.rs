@@ -9,14 +9,12 @@
 //! `CHUNK` elements draws from stream `(seed, c)`; word `j` of a chunk feeds its elements
 //! `4j..4j+4`, lowest 16 bits first. Results depend on the seed alone, never on threads.
 
-use rayon::prelude::*;
-
 use crate::error::Error;
 use crate::rng::Rng;
 
 /// Elements per parallel chunk (a multiple of 4: one word per four elements).
 pub const CHUNK: usize = 1 << 14;
-const _: () = assert!(CHUNK % BLOCK == 0);
+const _: () = assert!(CHUNK.is_multiple_of(BLOCK));
 
 /// A bf16 value as its bit pattern (the upper half of an IEEE float32).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -25,11 +23,14 @@ pub struct Bf16(pub u16);
 
 /// A storage type the kernels read and write: float32, or bf16 rounded to nearest even.
 pub trait Elem: Copy + Send + Sync {
+    /// Whether the storage is bf16 (else float32), for kernels that load it as vectors.
+    const BF16: bool;
     fn to_f32(self) -> f32;
     fn from_f32(v: f32) -> Self;
 }
 
 impl Elem for f32 {
+    const BF16: bool = false;
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self
@@ -41,6 +42,7 @@ impl Elem for f32 {
 }
 
 impl Elem for Bf16 {
+    const BF16: bool = true;
     #[inline(always)]
     fn to_f32(self) -> f32 {
         f32::from_bits(u32::from(self.0) << 16)
@@ -69,13 +71,13 @@ pub fn drop_threshold(p: f64) -> Result<u32, Error> {
 }
 
 #[derive(Clone, Copy)]
-struct Law {
-    threshold: u32,
-    scale: f32,
+pub(crate) struct Law {
+    pub(crate) threshold: u32,
+    pub(crate) scale: f32,
 }
 
 impl Law {
-    fn new(p: f64) -> Result<Self, Error> {
+    pub(crate) fn new(p: f64) -> Result<Self, Error> {
         Ok(Law {
             threshold: drop_threshold(p)?,
             scale: (1.0 / (1.0 - p)) as f32,
@@ -93,18 +95,16 @@ pub fn dropout<I: Elem, O: Elem>(
 ) -> Result<(), Error> {
     check_same(input.len(), out.len(), "out")?;
     let law = Law::new(p)?;
-    out.par_chunks_mut(CHUNK)
-        .zip(input.par_chunks(CHUNK))
-        .enumerate()
-        .for_each(|(c, (o, i))| {
-            let rng = Rng::stream(seed, c as u64, 0);
-            #[cfg(target_arch = "x86_64")]
-            if has_avx512() {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { scale_avx512(o, i, law, &rng) };
-            }
-            scale_chunk(o, i, law, &rng);
-        });
+    let chunks = out.chunks_mut(CHUNK).zip(input.chunks(CHUNK)).collect();
+    crate::team::for_each(chunks, |c, (o, i): (&mut [O], &[I])| {
+        let rng = Rng::stream(seed, c as u64, 0);
+        #[cfg(target_arch = "x86_64")]
+        if has_avx512() {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { scale_avx512(o, i, law, &rng) };
+        }
+        scale_chunk(o, i, law, &rng);
+    });
     Ok(())
 }
 
@@ -119,18 +119,19 @@ pub fn dropout_add<I: Elem>(
     check_same(x.len(), h.len(), "h")?;
     check_same(x.len(), out.len(), "out")?;
     let law = Law::new(p)?;
-    out.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK).zip(h.par_chunks(CHUNK)))
-        .enumerate()
-        .for_each(|(c, (o, (xs, hs)))| {
-            let rng = Rng::stream(seed, c as u64, 0);
-            #[cfg(target_arch = "x86_64")]
-            if has_avx512() {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { add_avx512(o, xs, hs, law, &rng) };
-            }
-            add_chunk(o, xs, hs, law, &rng);
-        });
+    let chunks = out
+        .chunks_mut(CHUNK)
+        .zip(x.chunks(CHUNK).zip(h.chunks(CHUNK)))
+        .collect();
+    crate::team::for_each(chunks, |c, (o, (xs, hs)): (&mut [f32], (&[f32], &[I]))| {
+        let rng = Rng::stream(seed, c as u64, 0);
+        #[cfg(target_arch = "x86_64")]
+        if has_avx512() {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { add_avx512(o, xs, hs, law, &rng) };
+        }
+        add_chunk(o, xs, hs, law, &rng);
+    });
     Ok(())
 }
 
@@ -141,7 +142,7 @@ fn check_same(expected: usize, got: usize, field: &'static str) -> Result<(), Er
 /// AVX-512 lets the 64-bit multiplies of the generator and the bf16 rounding vectorise
 /// (about 3x faster than the baseline x86-64 build).
 #[cfg(target_arch = "x86_64")]
-fn has_avx512() -> bool {
+pub(crate) fn has_avx512() -> bool {
     std::arch::is_x86_feature_detected!("avx512dq")
         && std::arch::is_x86_feature_detected!("avx512bw")
 }
@@ -160,12 +161,12 @@ unsafe fn add_avx512<I: Elem>(out: &mut [f32], x: &[f32], h: &[I], law: Law, rng
 
 /// Elements per block: the 16-bit lanes of `BLOCK / 4` words are drawn into a stack buffer
 /// first, then applied in a plain loop; both loops vectorise.
-const BLOCK: usize = 256;
+pub(crate) const BLOCK: usize = 256;
 
 /// The 16-bit lanes for elements `start..start + BLOCK` of a chunk (word `j` feeds elements
 /// `4j..4j+4`, lowest 16 bits first).
 #[inline(always)]
-fn lanes(rng: &Rng, start: usize) -> [u16; BLOCK] {
+pub(crate) fn lanes(rng: &Rng, start: usize) -> [u16; BLOCK] {
     let mut lanes = [0u16; BLOCK];
     for (w, quad) in lanes.chunks_exact_mut(4).enumerate() {
         let word = rng.peek((start / 4 + w) as u64);
@@ -177,7 +178,7 @@ fn lanes(rng: &Rng, start: usize) -> [u16; BLOCK] {
 }
 
 #[inline(always)]
-fn factor(bits: u16, law: Law) -> f32 {
+pub(crate) fn factor(bits: u16, law: Law) -> f32 {
     if u32::from(bits) >= law.threshold {
         law.scale
     } else {

@@ -11,11 +11,16 @@ Here dropout is one Rust pass (`_relabel.dropout_apply`) that draws the mask, sc
 same mask from the same seed, so no mask is stored. The drop probability is
 `round(p * 2^16) / 2^16`, within 2^-17 of p. Each call draws its seed from torch's CPU
 generator, so `torch.manual_seed` and saved RNG states keep runs reproducible and
-resumable. Other devices, and dtypes other than float32/bf16, use PyTorch's ops.
+resumable. The attention weights' softmax and dropout are one Rust pass each way
+(`_relabel.softmax_dropout`, float32 accumulation, the same mask as `dropout_apply`).
+The kernels run on torch's own OpenMP threads (`cqdt.runtime.share_openmp_team`): between
+torch ops a separate pool shared the cores with torch's spinning workers and ran about 2x
+slower. Other devices, and dtypes other than float32/bf16, use PyTorch's ops.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -25,6 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cqdt import _relabel
+from cqdt.runtime import share_openmp_team
 
 _FUSED = (torch.float32, torch.bfloat16)
 
@@ -43,7 +49,16 @@ def _fusable(*ts: Tensor) -> bool:
     # Under torch.compile the Rust calls would break the graph; inductor fuses dropout itself.
     if torch.compiler.is_compiling():
         return False
-    return all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts)
+    if not all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts):
+        return False
+    _share_openmp_team_once()
+    return True
+
+
+@functools.cache
+def _share_openmp_team_once() -> None:
+    # The kernels run between torch ops: on torch's own OpenMP team they run at full speed.
+    share_openmp_team()
 
 
 def _apply(
@@ -90,28 +105,33 @@ class _ResidualDropout(torch.autograd.Function):
 
 
 class _SoftmaxDropout(torch.autograd.Function):
-    """softmax in float32, dropout, result in the scores' dtype; CPU float32/bf16 only.
+    """softmax in float32 and dropout, one Rust pass each way; CPU float32/bf16 only.
 
-    Saves the float32 probabilities once; the mask, scale and cast are one pass each way.
-    The weights overwrite the scores, which nothing needs afterwards (the softmax backward
-    uses its output), so no fresh [B·H, M, N] buffer is faulted in per layer.
+    Saves the float32 probabilities, which the backward pass needs. The weights overwrite
+    the scores, which nothing needs afterwards, so no fresh [B·H, M, N] buffer is faulted
+    in per layer.
     """
 
     @staticmethod
     def forward(ctx: Any, scores: Tensor, p: float) -> Tensor:
-        probs = torch.softmax(scores, dim=-1, dtype=torch.float32)
         ctx.p, ctx.seed, ctx.dtype = p, _seed(), scores.dtype
+        in_place = scores.is_contiguous() and not scores.is_leaf
+        weights = scores if in_place else scores.clone(memory_format=torch.contiguous_format)
+        probs = torch.empty(scores.shape, dtype=torch.float32)
+        _relabel.softmax_dropout(_flat(weights), _flat(probs), scores.shape[-1], p, ctx.seed)
         ctx.save_for_backward(probs)
-        if not scores.is_contiguous() or scores.is_leaf:
-            return _apply(probs, scores.dtype, p, ctx.seed)
-        ctx.mark_dirty(scores)
-        return _apply(probs, scores.dtype, p, ctx.seed, out=scores)
+        if in_place:
+            ctx.mark_dirty(scores)
+        return weights
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
         (probs,) = ctx.saved_tensors
-        grad_probs = _apply(grad, torch.float32, ctx.p, ctx.seed)
-        return torch._softmax_backward_data(grad_probs, probs, -1, ctx.dtype), None
+        out = torch.empty(grad.shape, dtype=ctx.dtype)
+        _relabel.softmax_dropout_backward(
+            _flat(grad.contiguous()), _flat(probs), _flat(out), probs.shape[-1], ctx.p, ctx.seed
+        )
+        return out, None
 
 
 def dropout(x: Tensor, p: float, training: bool) -> Tensor:

@@ -405,6 +405,89 @@ fn dropout_apply<'py>(
     result.map_err(|e| to_py(py, e))
 }
 
+/// Attention weights in place: `scores` (rows of `n`, float32 or bf16 bits) becomes
+/// `dropout(softmax(scores))`, `probs` (float32) the softmax; GIL released.
+#[pyfunction]
+#[pyo3(signature = (scores, probs, n, p, seed, num_threads=0))]
+fn softmax_dropout<'py>(
+    py: Python<'py>,
+    scores: Bound<'py, PyAny>,
+    mut probs: numpy::PyReadwriteArray1<'py, f32>,
+    n: usize,
+    p: f64,
+    seed: u64,
+    num_threads: usize,
+) -> PyResult<()> {
+    use crate::softmax::softmax_dropout as fused;
+    let pr = contiguous(probs.as_slice_mut(), "probs")?;
+    let result = match flat_mut(&scores, "scores")? {
+        FlatMut::F32(mut s) => {
+            let s = contiguous(s.as_slice_mut(), "scores")?;
+            py.detach(|| install(num_threads, || fused(s, pr, n, p, seed)))
+        }
+        FlatMut::Bf16(mut s) => {
+            let s = as_bf16_mut(contiguous(s.as_slice_mut(), "scores")?);
+            py.detach(|| install(num_threads, || fused(s, pr, n, p, seed)))
+        }
+    };
+    result.map_err(|e| to_py(py, e))
+}
+
+/// The scores' gradient from the dropped weights' gradient `grad` and the saved float32
+/// `probs`, into `out` (float32 or bf16 bits, like `grad`); GIL released.
+#[pyfunction]
+#[pyo3(signature = (grad, probs, out, n, p, seed, num_threads=0))]
+#[allow(clippy::too_many_arguments)]
+fn softmax_dropout_backward<'py>(
+    py: Python<'py>,
+    grad: Bound<'py, PyAny>,
+    probs: numpy::PyReadonlyArray1<'py, f32>,
+    out: Bound<'py, PyAny>,
+    n: usize,
+    p: f64,
+    seed: u64,
+    num_threads: usize,
+) -> PyResult<()> {
+    use crate::softmax::softmax_dropout_backward as fused;
+    let pr = contiguous(probs.as_slice(), "probs")?;
+    let g = flat(&grad, "grad")?;
+    let mut dst = flat_mut(&out, "out")?;
+    let result = match (&g, &mut dst) {
+        (Flat::F32(g), FlatMut::F32(o)) => {
+            let (g, o) = (
+                contiguous(g.as_slice(), "grad")?,
+                contiguous(o.as_slice_mut(), "out")?,
+            );
+            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
+        }
+        (Flat::Bf16(g), FlatMut::Bf16(o)) => {
+            let g = as_bf16(contiguous(g.as_slice(), "grad")?);
+            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
+            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
+        }
+        (Flat::F32(g), FlatMut::Bf16(o)) => {
+            let g = contiguous(g.as_slice(), "grad")?;
+            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
+            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
+        }
+        (Flat::Bf16(g), FlatMut::F32(o)) => {
+            let g = as_bf16(contiguous(g.as_slice(), "grad")?);
+            let o = contiguous(o.as_slice_mut(), "out")?;
+            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
+        }
+    };
+    result.map_err(|e| to_py(py, e))
+}
+
+/// Run the training kernels' parallel loops on the OpenMP team behind `gomp_parallel`
+/// (the address of libgomp's `GOMP_parallel`, already loaded for good); 0 = rayon.
+/// Only `cqdt.runtime.share_openmp_team` should call this: a wrong address crashes.
+#[pyfunction]
+fn use_openmp_team(gomp_parallel: usize) {
+    // SAFETY: the caller passes GOMP_parallel of the runtime torch loaded (or 0).
+    unsafe { crate::team::use_openmp(gomp_parallel) }
+}
+
 #[pymodule]
 fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
@@ -418,6 +501,9 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(sampler::build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
     m.add_function(wrap_pyfunction!(dropout_apply, m)?)?;
+    m.add_function(wrap_pyfunction!(softmax_dropout, m)?)?;
+    m.add_function(wrap_pyfunction!(use_openmp_team, m)?)?;
+    m.add_function(wrap_pyfunction!(softmax_dropout_backward, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
     Ok(())
