@@ -3,6 +3,7 @@
 //! Core errors become `cqdt.errors.InvalidDatasetError`. The sampler's bindings live in
 //! `sampler.rs` beside this file.
 
+mod kernels;
 mod sampler;
 
 use numpy::{
@@ -14,7 +15,6 @@ use pyo3::prelude::*;
 
 use crate::episodes::{self, Tail};
 use crate::error::Error;
-use crate::masks::Bf16;
 use crate::osrl_pf::{self, OsrlOptions};
 use crate::pareto::{self, Augment};
 use crate::pool::install;
@@ -295,199 +295,6 @@ fn find_non_finite<'py>(
     Ok(py.detach(|| install(num_threads, || crate::error::find_non_finite(v))))
 }
 
-/// A flat float32 or bf16 (int16 bit pattern) array, read-only or writable.
-enum Flat<'py> {
-    F32(numpy::PyReadonlyArray1<'py, f32>),
-    Bf16(numpy::PyReadonlyArray1<'py, i16>),
-}
-
-enum FlatMut<'py> {
-    F32(numpy::PyReadwriteArray1<'py, f32>),
-    Bf16(numpy::PyReadwriteArray1<'py, i16>),
-}
-
-fn dtype_error(name: &str) -> PyErr {
-    PyValueError::new_err(format!(
-        "{name}: expected a 1-D C-contiguous float32 array or int16 (bf16 bits) array"
-    ))
-}
-
-fn flat<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<Flat<'py>> {
-    if let Ok(v) = a.extract() {
-        return Ok(Flat::F32(v));
-    }
-    a.extract().map(Flat::Bf16).map_err(|_| dtype_error(name))
-}
-
-fn flat_mut<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<FlatMut<'py>> {
-    if let Ok(v) = a.extract() {
-        return Ok(FlatMut::F32(v));
-    }
-    a.extract()
-        .map(FlatMut::Bf16)
-        .map_err(|_| dtype_error(name))
-}
-
-fn as_bf16(v: &[i16]) -> &[Bf16] {
-    // SAFETY: Bf16 is a repr(transparent) u16, which has i16's size and alignment.
-    unsafe { std::slice::from_raw_parts(v.as_ptr().cast(), v.len()) }
-}
-
-fn as_bf16_mut(v: &mut [i16]) -> &mut [Bf16] {
-    // SAFETY: as in `as_bf16`; the borrow is unique.
-    unsafe { std::slice::from_raw_parts_mut(v.as_mut_ptr().cast(), v.len()) }
-}
-
-fn contiguous<R>(r: Result<R, numpy::AsSliceError>, name: &str) -> PyResult<R> {
-    r.map_err(|_| PyValueError::new_err(format!("{name}: array must be C-contiguous")))
-}
-
-/// Inverted dropout in one pass, GIL released: `out = input * keep / (1 - p)`, or with
-/// `residual` (float32) `out = residual + input * keep / (1 - p)` (then `out` is float32).
-/// Arrays are flat float32 or bf16 bit patterns (int16); the mask is a function of `seed`.
-#[pyfunction]
-#[pyo3(signature = (input, out, p, seed, residual=None, num_threads=0))]
-fn dropout_apply<'py>(
-    py: Python<'py>,
-    input: Bound<'py, PyAny>,
-    out: Bound<'py, PyAny>,
-    p: f64,
-    seed: u64,
-    residual: Option<numpy::PyReadonlyArray1<'py, f32>>,
-    num_threads: usize,
-) -> PyResult<()> {
-    use crate::masks::{dropout, dropout_add};
-    let inp = flat(&input, "input")?;
-    let mut dst = flat_mut(&out, "out")?;
-    let result = match (&inp, &mut dst, &residual) {
-        (Flat::F32(i), FlatMut::F32(o), None) => {
-            let (i, o) = (
-                contiguous(i.as_slice(), "input")?,
-                contiguous(o.as_slice_mut(), "out")?,
-            );
-            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
-        }
-        (Flat::F32(i), FlatMut::Bf16(o), None) => {
-            let i = contiguous(i.as_slice(), "input")?;
-            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
-            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
-        }
-        (Flat::Bf16(i), FlatMut::F32(o), None) => {
-            let i = as_bf16(contiguous(i.as_slice(), "input")?);
-            let o = contiguous(o.as_slice_mut(), "out")?;
-            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
-        }
-        (Flat::Bf16(i), FlatMut::Bf16(o), None) => {
-            let i = as_bf16(contiguous(i.as_slice(), "input")?);
-            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
-            py.detach(|| install(num_threads, || dropout(i, o, p, seed)))
-        }
-        (h, FlatMut::F32(o), Some(x)) => {
-            let x = contiguous(x.as_slice(), "residual")?;
-            let o = contiguous(o.as_slice_mut(), "out")?;
-            match h {
-                Flat::F32(h) => {
-                    let h = contiguous(h.as_slice(), "input")?;
-                    py.detach(|| install(num_threads, || dropout_add(x, h, o, p, seed)))
-                }
-                Flat::Bf16(h) => {
-                    let h = as_bf16(contiguous(h.as_slice(), "input")?);
-                    py.detach(|| install(num_threads, || dropout_add(x, h, o, p, seed)))
-                }
-            }
-        }
-        (_, FlatMut::Bf16(_), Some(_)) => {
-            return Err(PyValueError::new_err(
-                "out: must be float32 when residual is given",
-            ))
-        }
-    };
-    result.map_err(|e| to_py(py, e))
-}
-
-/// Attention weights in place: `scores` (rows of `n`, float32 or bf16 bits) becomes
-/// `dropout(softmax(scores))`, `probs` (float32) the softmax; GIL released.
-#[pyfunction]
-#[pyo3(signature = (scores, probs, n, p, seed, num_threads=0))]
-fn softmax_dropout<'py>(
-    py: Python<'py>,
-    scores: Bound<'py, PyAny>,
-    mut probs: numpy::PyReadwriteArray1<'py, f32>,
-    n: usize,
-    p: f64,
-    seed: u64,
-    num_threads: usize,
-) -> PyResult<()> {
-    use crate::softmax::softmax_dropout as fused;
-    let pr = contiguous(probs.as_slice_mut(), "probs")?;
-    let result = match flat_mut(&scores, "scores")? {
-        FlatMut::F32(mut s) => {
-            let s = contiguous(s.as_slice_mut(), "scores")?;
-            py.detach(|| install(num_threads, || fused(s, pr, n, p, seed)))
-        }
-        FlatMut::Bf16(mut s) => {
-            let s = as_bf16_mut(contiguous(s.as_slice_mut(), "scores")?);
-            py.detach(|| install(num_threads, || fused(s, pr, n, p, seed)))
-        }
-    };
-    result.map_err(|e| to_py(py, e))
-}
-
-/// The scores' gradient from the dropped weights' gradient `grad` and the saved float32
-/// `probs`, into `out` (float32 or bf16 bits, like `grad`); GIL released.
-#[pyfunction]
-#[pyo3(signature = (grad, probs, out, n, p, seed, num_threads=0))]
-#[allow(clippy::too_many_arguments)]
-fn softmax_dropout_backward<'py>(
-    py: Python<'py>,
-    grad: Bound<'py, PyAny>,
-    probs: numpy::PyReadonlyArray1<'py, f32>,
-    out: Bound<'py, PyAny>,
-    n: usize,
-    p: f64,
-    seed: u64,
-    num_threads: usize,
-) -> PyResult<()> {
-    use crate::softmax::softmax_dropout_backward as fused;
-    let pr = contiguous(probs.as_slice(), "probs")?;
-    let g = flat(&grad, "grad")?;
-    let mut dst = flat_mut(&out, "out")?;
-    let result = match (&g, &mut dst) {
-        (Flat::F32(g), FlatMut::F32(o)) => {
-            let (g, o) = (
-                contiguous(g.as_slice(), "grad")?,
-                contiguous(o.as_slice_mut(), "out")?,
-            );
-            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
-        }
-        (Flat::Bf16(g), FlatMut::Bf16(o)) => {
-            let g = as_bf16(contiguous(g.as_slice(), "grad")?);
-            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
-            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
-        }
-        (Flat::F32(g), FlatMut::Bf16(o)) => {
-            let g = contiguous(g.as_slice(), "grad")?;
-            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
-            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
-        }
-        (Flat::Bf16(g), FlatMut::F32(o)) => {
-            let g = as_bf16(contiguous(g.as_slice(), "grad")?);
-            let o = contiguous(o.as_slice_mut(), "out")?;
-            py.detach(|| install(num_threads, || fused(g, pr, o, n, p, seed)))
-        }
-    };
-    result.map_err(|e| to_py(py, e))
-}
-
-/// Run the training kernels' parallel loops on the OpenMP team behind `gomp_parallel`
-/// (the address of libgomp's `GOMP_parallel`, already loaded for good); 0 = rayon.
-/// Only `cqdt.runtime.share_openmp_team` should call this: a wrong address crashes.
-#[pyfunction]
-fn use_openmp_team(gomp_parallel: usize) {
-    // SAFETY: the caller passes GOMP_parallel of the runtime torch loaded (or 0).
-    unsafe { crate::team::use_openmp(gomp_parallel) }
-}
-
 #[pymodule]
 fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
@@ -500,10 +307,10 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
-    m.add_function(wrap_pyfunction!(dropout_apply, m)?)?;
-    m.add_function(wrap_pyfunction!(softmax_dropout, m)?)?;
-    m.add_function(wrap_pyfunction!(use_openmp_team, m)?)?;
-    m.add_function(wrap_pyfunction!(softmax_dropout_backward, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::dropout_apply, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::softmax_dropout, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::use_openmp_team, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::softmax_dropout_backward, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
     Ok(())

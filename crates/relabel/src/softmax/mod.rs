@@ -89,7 +89,7 @@ fn task_len(n: usize) -> usize {
 }
 
 /// The mask lanes of elements `start..start + len` of the flat array, as `dropout` draws
-/// them, from index `start % 4` of the returned buffer (it begins on a word boundary).
+/// them.
 #[inline(always)]
 fn task_lanes(seed: u64, start: usize, len: usize) -> Vec<u16> {
     let first = start & !3;
@@ -112,6 +112,9 @@ fn task_lanes(seed: u64, start: usize, len: usize) -> Vec<u16> {
         e += seg;
         rest = tail;
     }
+    // Words begin on multiples of 4; drop the lanes before `start`.
+    buf.drain(..start - first);
+    buf.truncate(len);
     buf
 }
 
@@ -125,7 +128,6 @@ fn forward_task<E: Elem>(
     seed: u64,
 ) {
     let lanes = task_lanes(seed, start, scores.len());
-    let lanes = &lanes[start % 4..];
     let rows = scores
         .chunks_exact_mut(n)
         .zip(probs.chunks_exact_mut(n))
@@ -157,7 +159,6 @@ fn backward_task<G: Elem, O: Elem>(
     seed: u64,
 ) {
     let lanes = task_lanes(seed, start, grad.len());
-    let lanes = &lanes[start % 4..];
     let rows = out
         .chunks_exact_mut(n)
         .zip(grad.chunks_exact(n).zip(probs.chunks_exact(n)))
@@ -182,201 +183,8 @@ fn backward_task<G: Elem, O: Elem>(
     }
 }
 
-/// The same passes written with AVX-512 intrinsics: masked loads cover a row's tail and
-/// the reductions stay in registers (the portable loops vectorise, but LLVM spills their
-/// accumulators to the stack and reduces them in scalar code: 2x slower).
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
-    use std::arch::x86_64::*;
-
-    use super::{task_lanes, Elem, Law};
-
-    #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
-    pub(super) unsafe fn forward<E: Elem>(
-        scores: &mut [E],
-        probs: &mut [f32],
-        n: usize,
-        start: usize,
-        law: Law,
-        seed: u64,
-    ) {
-        let lanes = task_lanes(seed, start, scores.len());
-        let lanes = &lanes[start % 4..];
-        let rows = scores.len() / n;
-        // Three passes over the task's rows, each short enough per row that the CPU
-        // overlaps several rows' reduction chains (one pass per row was latency-bound).
-        let mut scale = vec![0f32; rows];
-        // SAFETY: every row holds n elements of each slice; masks stop at the row end.
-        unsafe {
-            let s = scores.as_mut_ptr();
-            let q = probs.as_mut_ptr();
-            for (r, m) in scale.iter_mut().enumerate() {
-                let mut vmax = _mm512_set1_ps(f32::NEG_INFINITY);
-                for j in (r * n..(r + 1) * n).step_by(16) {
-                    let k = tail((r + 1) * n - j);
-                    vmax = _mm512_mask_max_ps(vmax, k, vmax, load(s.add(j), k));
-                }
-                *m = _mm512_reduce_max_ps(vmax);
-            }
-            for (r, m) in scale.iter_mut().enumerate() {
-                let max = _mm512_set1_ps(*m);
-                let mut vsum = _mm512_setzero_ps();
-                for j in (r * n..(r + 1) * n).step_by(16) {
-                    let k = tail((r + 1) * n - j);
-                    let e = exp(_mm512_sub_ps(load(s.add(j), k), max));
-                    _mm512_mask_storeu_ps(q.add(j), k, e);
-                    vsum = _mm512_mask_add_ps(vsum, k, vsum, e);
-                }
-                *m = 1.0 / _mm512_reduce_add_ps(vsum);
-            }
-            let l = lanes.as_ptr();
-            for (r, m) in scale.iter().enumerate() {
-                let inv = _mm512_set1_ps(*m);
-                for j in (r * n..(r + 1) * n).step_by(16) {
-                    let k = tail((r + 1) * n - j);
-                    let p = _mm512_mul_ps(_mm512_maskz_loadu_ps(k, q.add(j)), inv);
-                    _mm512_mask_storeu_ps(q.add(j), k, p);
-                    store(s.add(j), k, _mm512_mul_ps(p, factors(l.add(j), k, law)));
-                }
-            }
-        }
-    }
-
-    #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
-    pub(super) unsafe fn backward<G: Elem, O: Elem>(
-        grad: &[G],
-        probs: &[f32],
-        out: &mut [O],
-        n: usize,
-        start: usize,
-        law: Law,
-        seed: u64,
-    ) {
-        let lanes = task_lanes(seed, start, grad.len());
-        let lanes = &lanes[start % 4..];
-        let rows = grad.len() / n;
-        // Two passes, as in `forward`.
-        let mut dots = vec![0f32; rows];
-        // SAFETY: as in `forward`.
-        unsafe {
-            let (g, q, o, l) = (
-                grad.as_ptr(),
-                probs.as_ptr(),
-                out.as_mut_ptr(),
-                lanes.as_ptr(),
-            );
-            for (r, d) in dots.iter_mut().enumerate() {
-                let mut vdot = _mm512_setzero_ps();
-                for j in (r * n..(r + 1) * n).step_by(16) {
-                    let k = tail((r + 1) * n - j);
-                    let gd = _mm512_mul_ps(load(g.add(j), k), factors(l.add(j), k, law));
-                    vdot = _mm512_fmadd_ps(gd, _mm512_maskz_loadu_ps(k, q.add(j)), vdot);
-                }
-                *d = _mm512_reduce_add_ps(vdot);
-            }
-            for (r, d) in dots.iter().enumerate() {
-                let dot = _mm512_set1_ps(*d);
-                for j in (r * n..(r + 1) * n).step_by(16) {
-                    let k = tail((r + 1) * n - j);
-                    let gd = _mm512_mul_ps(load(g.add(j), k), factors(l.add(j), k, law));
-                    let p = _mm512_maskz_loadu_ps(k, q.add(j));
-                    store(o.add(j), k, _mm512_mul_ps(p, _mm512_sub_ps(gd, dot)));
-                }
-            }
-        }
-    }
-
-    /// The lanes `0..min(left, 16)`.
-    #[inline(always)]
-    fn tail(left: usize) -> __mmask16 {
-        if left >= 16 {
-            0xffff
-        } else {
-            ((1u32 << left) - 1) as __mmask16
-        }
-    }
-
-    /// 16 values (masked lanes 0) as float32.
-    #[inline(always)]
-    unsafe fn load<E: Elem>(p: *const E, k: __mmask16) -> __m512 {
-        // SAFETY: the caller's mask covers only elements inside the slice.
-        unsafe {
-            if E::BF16 {
-                let bits = _mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(k, p.cast()));
-                _mm512_castsi512_ps(_mm512_slli_epi32::<16>(bits))
-            } else {
-                _mm512_maskz_loadu_ps(k, p.cast())
-            }
-        }
-    }
-
-    /// Stores the masked lanes, bf16 rounded to nearest even (NaN to 0x7FC0) like `Bf16`.
-    #[inline(always)]
-    unsafe fn store<E: Elem>(p: *mut E, k: __mmask16, v: __m512) {
-        // SAFETY: as in `load`.
-        unsafe {
-            if E::BF16 {
-                let bits = _mm512_castps_si512(v);
-                let odd = _mm512_and_si512(_mm512_srli_epi32::<16>(bits), _mm512_set1_epi32(1));
-                let bias = _mm512_add_epi32(odd, _mm512_set1_epi32(0x7fff));
-                let rounded = _mm512_srli_epi32::<16>(_mm512_add_epi32(bits, bias));
-                let nan = _mm512_cmp_ps_mask::<_CMP_UNORD_Q>(v, v);
-                let rounded = _mm512_mask_mov_epi32(rounded, nan, _mm512_set1_epi32(0x7fc0));
-                _mm256_mask_storeu_epi16(p.cast(), k, _mm512_cvtepi32_epi16(rounded));
-            } else {
-                _mm512_mask_storeu_ps(p.cast(), k, v);
-            }
-        }
-    }
-
-    /// The dropout factors (0 or 1 / (1 - p)) of 16 mask lanes.
-    #[inline(always)]
-    unsafe fn factors(l: *const u16, k: __mmask16, law: Law) -> __m512 {
-        // SAFETY: as in `load`.
-        unsafe {
-            let bits = _mm512_cvtepu16_epi32(_mm256_maskz_loadu_epi16(k, l.cast()));
-            let keep = _mm512_cmpge_epu32_mask(bits, _mm512_set1_epi32(law.threshold as i32));
-            _mm512_maskz_mov_ps(keep, _mm512_set1_ps(law.scale))
-        }
-    }
-
-    /// `super::exp` on 16 lanes.
-    #[inline(always)]
-    fn exp(x: __m512) -> __m512 {
-        // SAFETY: only called from the functions above, which have AVX-512.
-        unsafe {
-            let under = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(-87.0));
-            let over = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(x, _mm512_set1_ps(88.0));
-            let xc = _mm512_mask_mov_ps(x, over, _mm512_set1_ps(88.0));
-            let xc = _mm512_mask_mov_ps(xc, under, _mm512_set1_ps(-87.0));
-            let round = _mm512_set1_ps(12_582_912.0);
-            let t = _mm512_add_ps(
-                _mm512_mul_ps(xc, _mm512_set1_ps(std::f32::consts::LOG2_E)),
-                round,
-            );
-            let k = _mm512_sub_ps(t, round);
-            let r = _mm512_sub_ps(xc, _mm512_mul_ps(k, _mm512_set1_ps(0.693_359_4)));
-            let r = _mm512_sub_ps(r, _mm512_mul_ps(k, _mm512_set1_ps(-2.121_944_4e-4)));
-            let mut poly = _mm512_set1_ps(1.987_569_2e-4);
-            for c in [
-                1.398_199_9e-3,
-                8.333_452e-3,
-                4.166_579_6e-2,
-                1.666_666_5e-1,
-                5e-1,
-            ] {
-                poly = _mm512_add_ps(_mm512_mul_ps(poly, r), _mm512_set1_ps(c));
-            }
-            let y = _mm512_add_ps(
-                _mm512_add_ps(_mm512_mul_ps(poly, _mm512_mul_ps(r, r)), r),
-                _mm512_set1_ps(1.0),
-            );
-            let e = _mm512_sub_epi32(_mm512_castps_si512(t), _mm512_castps_si512(round));
-            let pow2 = _mm512_slli_epi32::<23>(_mm512_add_epi32(e, _mm512_set1_epi32(127)));
-            _mm512_maskz_mov_ps(!under, _mm512_mul_ps(y, _mm512_castsi512_ps(pow2)))
-        }
-    }
-}
+mod avx512;
 
 /// Independent accumulators per reduction: one 512-bit register of float32.
 const LANES: usize = 16;
