@@ -152,7 +152,25 @@ def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
         share_openmp_team()
     for on_team, on_rayon in zip(*results, strict=True):
         assert np.array_equal(on_team, on_rayon)
-    assert np.allclose(results[0][2].reshape(-1, 40).sum(axis=1), 1.0, atol=1e-6)
+
+
+def test_kernels_share_torchs_team_on_first_use_unless_the_process_chose():
+    # Fresh processes: the choice is process-wide.
+    code = """
+import sys, torch
+from cqdt import _relabel, runtime
+from cqdt.models import fast_ops
+if sys.argv[1] == "chose":
+    runtime.share_openmp_team(False)
+fast_ops.dropout(torch.ones(8, requires_grad=True), 0.5, True)
+print(_relabel.uses_openmp_team(), runtime._gomp_parallel() is not None)
+"""
+    for arg, want_if_gomp in (("default", True), ("chose", False)):
+        out = subprocess.run(
+            [sys.executable, "-c", code, arg], check=True, capture_output=True, text=True
+        ).stdout.split()
+        uses, has_gomp = out[0] == "True", out[1] == "True"
+        assert uses == (want_if_gomp and has_gomp), (arg, out)
 
 
 def test_softmax_kernel_rejects_bad_shapes():

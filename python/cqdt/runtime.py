@@ -94,6 +94,9 @@ def keep_freed_memory(enabled: bool = True) -> bool:
     )
 
 
+_team_chosen = False
+
+
 def share_openmp_team(enabled: bool = True) -> bool:
     """Run the Rust training kernels (dropout, attention softmax) on torch's OpenMP team.
 
@@ -106,9 +109,17 @@ def share_openmp_team(enabled: bool = True) -> bool:
     """
     from cqdt import _relabel
 
+    global _team_chosen
+    _team_chosen = True
     address = _gomp_parallel() if enabled else None
     _relabel.use_openmp_team(address or 0)
     return address is not None
+
+
+def share_openmp_team_unless_chosen() -> None:
+    """`share_openmp_team()`, unless the process has already called it (either way)."""
+    if not _team_chosen:
+        share_openmp_team()
 
 
 @functools.cache

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cqdt import _relabel
-from cqdt.runtime import share_openmp_team
+from cqdt.runtime import share_openmp_team_unless_chosen
 
 _FUSED = (torch.float32, torch.bfloat16)
 
@@ -58,7 +58,7 @@ def _fusable(*ts: Tensor) -> bool:
 @functools.cache
 def _share_openmp_team_once() -> None:
     # The kernels run between torch ops: on torch's own OpenMP team they run at full speed.
-    share_openmp_team()
+    share_openmp_team_unless_chosen()
 
 
 def _apply(

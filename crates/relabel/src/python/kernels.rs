@@ -200,3 +200,9 @@ pub(super) fn use_openmp_team(gomp_parallel: usize) {
     // SAFETY: the caller passes GOMP_parallel of the runtime torch loaded (or 0).
     unsafe { crate::team::use_openmp(gomp_parallel) }
 }
+
+/// Whether the kernels' loops run on a registered OpenMP team.
+#[pyfunction]
+pub(super) fn uses_openmp_team() -> bool {
+    crate::team::uses_openmp()
+}
