@@ -123,3 +123,15 @@ def test_resume_check_reads_missing_config_fields_as_their_defaults() -> None:
     changed = {**cfg, "actor_bc": 2.5}
     assert meta_differences(old, {"kappas": [10.0], "config": changed}) == ["config.actor_bc"]
     assert meta_differences(old, {"kappas": [20.0], "config": cfg}) == ["kappas"]
+
+
+def test_resume_check_ignores_speed_only_fields() -> None:
+    # keep_freed_memory changes how fast updates run, never what they compute.
+    import dataclasses
+
+    from cqdt.critics.checkpoint import meta_differences
+
+    cfg = dataclasses.asdict(CPQConfig.preset("cpu-small"))
+    faster = {**cfg, "keep_freed_memory": not cfg["keep_freed_memory"]}
+    assert meta_differences({"config": cfg}, {"config": faster}) == []
+    assert meta_differences({"config": cfg}, {"config": {**faster, "tau": 0.5}}) == ["config.tau"]

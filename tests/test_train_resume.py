@@ -88,6 +88,8 @@ def test_resume_with_a_different_config_is_refused(tmp_path: Path) -> None:
     train(preset("toy", out=str(tmp_path), **opts), quiet=True, final_eval=False)
     with pytest.raises(ConfigError, match="different config"):
         train(preset("toy", out=str(tmp_path), **{**opts, "lr": 0.5}), quiet=True)
+    # A speed-only field may change: the run resumes (here it is already complete).
+    train(preset("toy", out=str(tmp_path), **{**opts, "keep_freed_memory": False}), quiet=True)
 
 
 def test_corrupt_checkpoint_is_a_checkpoint_error(tmp_path: Path) -> None:

@@ -21,14 +21,26 @@ from cqdt.io import atomic_write_text
 T = TypeVar("T")
 
 
-def field(default: Any, help: str, **kwargs: Any) -> Any:
-    """A dataclass field with a one-line help text used by the CLI."""
+def field(default: Any, help: str, *, speed_only: bool = False, **kwargs: Any) -> Any:
+    """A dataclass field with a one-line help text used by the CLI.
+
+    `speed_only` marks a field that changes how fast a run goes, never its results: a
+    resume may change it (`result_fields` leaves it out).
+    """
+    metadata = {"help": help, "speed_only": speed_only}
     if isinstance(default, list | dict | tuple) and not isinstance(default, str):
         value = default
         return dataclasses.field(
-            default_factory=lambda: type(value)(value), metadata={"help": help}, **kwargs
+            default_factory=lambda: type(value)(value), metadata=metadata, **kwargs
         )
-    return dataclasses.field(default=default, metadata={"help": help}, **kwargs)
+    return dataclasses.field(default=default, metadata=metadata, **kwargs)
+
+
+def result_fields(cls: type[Any], values: dict[str, Any]) -> dict[str, Any]:
+    """`values` (a config as a dict) without the fields of `cls` marked `speed_only`:
+    what must match for a run to be resumed."""
+    skip = {f.name for f in dataclasses.fields(cls) if f.metadata.get("speed_only")}
+    return {k: v for k, v in values.items() if k not in skip}
 
 
 def _unwrap_optional(tp: Any) -> tuple[Any, bool]:

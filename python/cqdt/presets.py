@@ -82,7 +82,9 @@ class TrainConfig:
     bf16: Literal["auto", "on", "off"] = field("auto", "bf16 autocast (auto: CPU with bf16)")
     num_threads: int = field(0, "torch threads (0: leave torch's default)")
     keep_freed_memory: bool = field(
-        True, "CPU: glibc keeps freed blocks for reuse, so steps do not fault (process-wide)"
+        True,
+        "CPU: glibc keeps freed blocks for reuse, so steps do not fault (process-wide)",
+        speed_only=True,
     )
 
 

@@ -20,7 +20,7 @@ import torch
 from tqdm.auto import tqdm
 
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
-from cqdt.config import load_config, save_config, to_dict
+from cqdt.config import load_config, result_fields, save_config, to_dict
 from cqdt.errors import CheckpointError, ConfigError
 from cqdt.evaluate import default_target_return, evaluate_targets
 from cqdt.io import atomic_write_text
@@ -63,9 +63,10 @@ def validate(cfg: TrainConfig) -> None:
 
 
 def _check_same_config(cfg: TrainConfig, out: Path) -> None:
-    saved = load_config(TrainConfig, out / CONFIG)
-    if to_dict(saved) != to_dict(cfg):
-        diff = sorted(k for k, v in to_dict(cfg).items() if to_dict(saved).get(k) != v)
+    saved = result_fields(TrainConfig, to_dict(load_config(TrainConfig, out / CONFIG)))
+    current = result_fields(TrainConfig, to_dict(cfg))
+    if saved != current:
+        diff = sorted(k for k, v in current.items() if saved.get(k) != v)
         raise ConfigError(
             f"{out} holds a run with a different config (fields {diff}); "
             "use another --out or the same options to resume"

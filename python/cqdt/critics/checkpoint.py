@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from cqdt.config import result_fields
 from cqdt.critics.config import CPQConfig
 from cqdt.errors import CheckpointError
 from cqdt.io import atomic_path, atomic_write_text
@@ -54,8 +55,8 @@ def meta_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     diffs = []
     for key in sorted(set(old) | set(new)):
         if key == "config":
-            a = {**defaults, **old.get(key, {})}
-            b = {**defaults, **new.get(key, {})}
+            a = result_fields(CPQConfig, {**defaults, **old.get(key, {})})
+            b = result_fields(CPQConfig, {**defaults, **new.get(key, {})})
             diffs += [f"config.{k}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
         elif old.get(key) != new.get(key):
             diffs.append(key)

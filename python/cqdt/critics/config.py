@@ -64,7 +64,9 @@ class CPQConfig:
     checkpoint_every: int = field(5000, "steps between resumable checkpoints")
     log_every: int = field(1000, "steps between metric rows")
     keep_freed_memory: bool = field(
-        True, "CPU: glibc keeps freed blocks for reuse, so updates do not fault (process-wide)"
+        True,
+        "CPU: glibc keeps freed blocks for reuse, so updates do not fault (process-wide)",
+        speed_only=True,
     )
 
     @classmethod
