@@ -323,23 +323,27 @@ def test_softmax_dropout_in_place_on_intermediate_scores_matches_leaf_path() -> 
 
 
 @pytest.mark.parametrize(
-    "queries",
+    ("rows", "want"),
     [
-        torch.arange(24).view(6, 4)[:, 2:].reshape(-1),  # state + action tokens: a slice
-        torch.arange(24).view(6, 4)[:, 1],  # one token per step: a slice
-        torch.tensor([23]),  # the last token alone: an index
-        torch.tensor([0, 5, 6, 13]),  # anything else: an index
+        ((0, 2, 2), torch.arange(24).view(6, 4)[:, 2:].reshape(-1)),  # state + action tokens
+        ((0, 1, 1), torch.arange(24).view(6, 4)[:, 1]),  # one token per step
+        ((5, 2, 1), torch.tensor([22])),  # the last state token alone
+        ((3, 0, 4), torch.arange(12, 24)),  # whole steps
     ],
 )
-def test_row_selection_equals_indexing_with_gradients(queries: torch.Tensor) -> None:
-    from cqdt.models.cdt import _rows
+def test_token_rows_equal_indexing_with_gradients(
+    rows: tuple[int, int, int], want: torch.Tensor
+) -> None:
+    from cqdt.models.cdt import TokenRows
 
+    sel = TokenRows(*rows)
+    assert torch.equal(sel.positions(24, torch.device("cpu")), want)
     x = torch.randn(3, 24, 5, requires_grad=True)
-    g = torch.randn(3, queries.shape[0], 5)
-    (grad_want,) = torch.autograd.grad((x[:, queries] * g).sum(), x)
-    got = _rows(x, queries)
+    g = torch.randn(3, want.shape[0], 5)
+    (grad_want,) = torch.autograd.grad((x[:, want] * g).sum(), x)
+    got = sel.take(x)
     (grad_got,) = torch.autograd.grad((got * g).sum(), x)
-    assert torch.equal(got, x[:, queries])
+    assert torch.equal(got, x[:, want])
     assert torch.equal(grad_got, grad_want)
 
 

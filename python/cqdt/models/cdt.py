@@ -22,6 +22,7 @@ the unused `cost_prefix` / `*_cost_feat` options are left out.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -42,17 +43,19 @@ class CausalSelfAttention(nn.Module):
         self.out = nn.Linear(dim, dim)
         self.dropout = dropout
 
-    def forward(self, x: Tensor, queries: Tensor | None = None) -> Tensor:
-        """Attend from every token, or only from the token positions `queries` (int64 [M]):
-        then only those rows are projected to queries and returned ([B,M,D])."""
-        b, _, d = x.shape
+    def forward(self, x: Tensor, rows: TokenRows | None = None) -> Tensor:
+        """Attend from every token, or only from the token `rows`: then only those rows
+        are projected to queries and returned ([B,M,D])."""
+        b, n, d = x.shape
         heads = self.num_heads
-        if queries is None:
+        queries = None
+        if rows is None:
             q, k, v = _heads_first(self.qkv(x), 3, heads)
         else:
             w, bias = self.qkv.weight, self.qkv.bias
-            (q,) = _heads_first(F.linear(_rows(x, queries), w[:d], bias[:d]), 1, heads)
+            (q,) = _heads_first(F.linear(rows.take(x), w[:d], bias[:d]), 1, heads)
             k, v = _heads_first(F.linear(x, w[d:], bias[d:]), 2, heads)
+            queries = rows.positions(n, x.device)
         y = causal_attention(q, k, v, self.dropout, self.training, queries)
         out: Tensor = self.out(y.transpose(1, 2).reshape(b, q.shape[2], d))
         return out
@@ -71,20 +74,27 @@ def _heads_first(proj: Tensor, parts: int, heads: int) -> tuple[Tensor, ...]:
     return tuple(grouped.unbind(0))
 
 
-def _rows(x: Tensor, queries: Tensor) -> Tensor:
-    """x[:, queries]; a strided slice when the queries are one contiguous run of every
-    4-token step (the state and action tokens), which is cheaper to copy and to scatter
-    back than an index."""
-    b, n, d = x.shape
-    m = queries.shape[0]
-    if n % 4 == 0 and m % (n // 4) == 0 and m // (n // 4) in (1, 2):
-        per = m // (n // 4)
-        first = int(queries[0])
-        if 0 <= first <= 4 - per and torch.equal(
-            queries, (torch.arange(n // 4).view(-1, 1) * 4 + first + torch.arange(per)).view(-1)
-        ):
-            return x.view(b, n // 4, 4, d)[:, :, first : first + per].reshape(b, m, d)
-    return x[:, queries]
+@dataclass(frozen=True)
+class TokenRows:
+    """Tokens `first .. first + per - 1` of each 4-token step from step `from_step` on: the
+    rows the last block computes. A strided slice, cheaper to copy and to scatter back
+    than an index."""
+
+    from_step: int
+    first: int
+    per: int
+
+    def take(self, x: Tensor) -> Tensor:
+        """The rows of x [B, 4K, D], as [B, M, D]."""
+        b, n, d = x.shape
+        steps = x.view(b, n // 4, 4, d)[:, self.from_step :]
+        return steps[:, :, self.first : self.first + self.per].reshape(b, -1, d)
+
+    def positions(self, n: int, device: torch.device) -> Tensor:
+        """Token positions (int64 [M]) of the rows in a sequence of n tokens."""
+        steps = torch.arange(self.from_step, n // 4, device=device)
+        within = torch.arange(self.first, self.first + self.per, device=device)
+        return (steps.view(-1, 1) * 4 + within).view(-1)
 
 
 class Block(nn.Module):
@@ -98,11 +108,11 @@ class Block(nn.Module):
         self.ln2 = nn.LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
 
-    def forward(self, x: Tensor, queries: Tensor | None = None) -> Tensor:
-        """All tokens, or only the rows `queries` (the last block needs no others)."""
-        h = self.attn(self.ln1(x), queries)
+    def forward(self, x: Tensor, rows: TokenRows | None = None) -> Tensor:
+        """All tokens, or only the token `rows` (the last block needs no others)."""
+        h = self.attn(self.ln1(x), rows)
         x = residual_dropout(
-            x if queries is None else _rows(x, queries), h, self.resid_dropout, self.training
+            x if rows is None else rows.take(x), h, self.resid_dropout, self.training
         )
         return residual_dropout(x, self.mlp(self.ln2(x)), self.resid_dropout, self.training)
 
@@ -239,9 +249,9 @@ class CDT(nn.Module):
         x = self.emb_drop(self.emb_norm(tokens))
         for block in self.blocks[:-1]:
             x = block(x)
-        pos = torch.arange(4 * k, device=x.device).view(k, 4)
-        queries = pos[-1:, 2] if last_only else pos[:, 2:].reshape(-1)
-        x = self.out_norm(self.blocks[-1](x, queries))
+        # The state token of the last step, or the state and action tokens of every step.
+        rows = TokenRows(k - 1, 2, 1) if last_only else TokenRows(0, 2, 2)
+        x = self.out_norm(self.blocks[-1](x, rows))
         if last_only:
             return x, None
         x = x.view(b, k, 2, -1)
