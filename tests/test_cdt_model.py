@@ -356,3 +356,33 @@ def test_heads_first_splits_projections_per_head() -> None:
     for got, ref in zip((q, k, v), want, strict=True):
         assert got.is_contiguous()
         assert torch.equal(got, ref.transpose(1, 2))
+
+
+@pytest.mark.parametrize("autocast", [False, True])
+def test_fused_layer_norm_matches_torch_with_gradients(autocast: bool) -> None:
+    from cqdt.models.fast_ops import LayerNorm
+
+    torch.manual_seed(0)
+    ref = nn.LayerNorm(128)
+    nn.init.normal_(ref.weight)
+    nn.init.normal_(ref.bias)
+    ln = LayerNorm(128)
+    ln.load_state_dict(ref.state_dict())  # same parameters, same names
+    x = (torch.randn(6, 40, 128) * 3 + 1).requires_grad_()
+    x2 = x.detach().clone().requires_grad_()
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        got, want = ln(x2), ref(x)
+    if autocast:
+        assert got.dtype == torch.bfloat16  # what the next matmul would cast it to
+        want = want.to(torch.bfloat16)
+    g = torch.randn(want.shape).to(want.dtype)
+    got.backward(g)
+    want.backward(g)
+    if not autocast:  # float32 stays torch's kernel: the same bits
+        assert torch.equal(got, want) and torch.equal(x2.grad, x.grad)
+        return
+    # bf16 may round to the other neighbour.
+    torch.testing.assert_close(got.float(), want.float(), rtol=2**-7, atol=2**-7)
+    torch.testing.assert_close(x2.grad, x.grad, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(ln.weight.grad, ref.weight.grad, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(ln.bias.grad, ref.bias.grad, rtol=1e-4, atol=1e-4)

@@ -173,7 +173,7 @@ print(_relabel.uses_openmp_team(), runtime._gomp_parallel() is not None)
         assert uses == (want_if_gomp and has_gomp), (arg, out)
 
 
-def test_softmax_kernel_rejects_bad_shapes():
+def test_training_kernels_reject_bad_shapes():
     from cqdt import _relabel
 
     probs = np.empty(10, np.float32)
@@ -185,3 +185,12 @@ def test_softmax_kernel_rejects_bad_shapes():
         _relabel.softmax_dropout(np.zeros(10, np.float32), probs, 5, 1.0, 1)
     with pytest.raises(ValueError, match="expected a 1-D"):
         _relabel.softmax_dropout(np.zeros(10, np.float64), probs, 5, 0.1, 1)
+    x, ones, stats = np.zeros(10, np.float32), np.ones(5, np.float32), np.empty(2, np.float32)
+    with pytest.raises(ValueError, match="row length"):
+        _relabel.layer_norm(x, 3, ones[:3], ones[:3], 1e-5, probs, stats, stats.copy())
+    with pytest.raises(ValueError, match="gamma"):
+        _relabel.layer_norm(x, 5, ones[:4], ones, 1e-5, probs, stats, stats.copy())
+    with pytest.raises(ValueError, match="dy"):
+        _relabel.layer_norm_backward(
+            x[:5], x, 5, ones, stats, stats.copy(), probs, ones.copy(), ones.copy()
+        )

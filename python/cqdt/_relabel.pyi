@@ -76,6 +76,29 @@ def softmax_dropout_backward(
 ) -> None: ...
 def use_openmp_team(gomp_parallel: int) -> None: ...
 def uses_openmp_team() -> bool: ...
+def layer_norm(
+    x: F32,
+    d: int,
+    gamma: F32,
+    beta: F32,
+    eps: float,
+    out: npt.NDArray[Any],
+    mean: F32,
+    rstd: F32,
+    num_threads: int = 0,
+) -> None: ...
+def layer_norm_backward(
+    dy: npt.NDArray[Any],
+    x: F32,
+    d: int,
+    gamma: F32,
+    mean: F32,
+    rstd: F32,
+    dx: F32,
+    dgamma: F32,
+    dbeta: F32,
+    num_threads: int = 0,
+) -> None: ...
 def validate_sampler(arrays: dict[str, Any]) -> None: ...
 def sample_windows_into(
     arrays: dict[str, Any],

@@ -14,6 +14,7 @@ pub mod alloc;
 pub mod episodes;
 pub mod error;
 pub mod label;
+pub mod layernorm;
 pub mod masks;
 pub mod osrl_pf;
 pub mod pareto;
@@ -21,6 +22,8 @@ pub mod pool;
 pub mod relabel;
 pub mod rng;
 pub mod sampler;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 pub mod softmax;
 pub mod team;
 pub mod windows;

@@ -28,7 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from cqdt.models.fast_ops import Dropout, causal_attention, residual_dropout
+from cqdt.models.fast_ops import Dropout, LayerNorm, causal_attention, residual_dropout
 
 
 class CausalSelfAttention(nn.Module):
@@ -102,10 +102,10 @@ class Block(nn.Module):
 
     def __init__(self, dim: int, num_heads: int, attn_dropout: float, resid_dropout: float):
         super().__init__()
-        self.ln1 = nn.LayerNorm(dim)
+        self.ln1 = LayerNorm(dim)
         self.attn = CausalSelfAttention(dim, num_heads, attn_dropout)
         self.resid_dropout = resid_dropout
-        self.ln2 = nn.LayerNorm(dim)
+        self.ln2 = LayerNorm(dim)
         self.mlp = nn.Sequential(nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
 
     def forward(self, x: Tensor, rows: TokenRows | None = None) -> Tensor:
@@ -160,12 +160,12 @@ class CDT(nn.Module):
         self.action_emb = nn.Linear(action_dim, e)
         self.return_emb = nn.Linear(1, e)
         self.cost_emb = nn.Linear(1, e)
-        self.emb_norm = nn.LayerNorm(e)
+        self.emb_norm = nn.LayerNorm(e)  # feeds the float32 residual stream
         self.emb_drop = Dropout(embedding_dropout)
         self.blocks = nn.ModuleList(
             Block(e, num_heads, attention_dropout, residual_dropout) for _ in range(num_layers)
         )
-        self.out_norm = nn.LayerNorm(e)
+        self.out_norm = LayerNorm(e)
         trunk: list[nn.Module] = []
         for _ in range(action_head_layers - 1):
             trunk += [nn.Linear(e, e), nn.GELU()]

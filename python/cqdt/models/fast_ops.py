@@ -134,6 +134,66 @@ class _SoftmaxDropout(torch.autograd.Function):
         return out, None
 
 
+class _LayerNorm(torch.autograd.Function):
+    """LayerNorm of float32 rows, output in `out_dtype`; saves x, mean and 1 / std."""
+
+    @staticmethod
+    def forward(
+        ctx: Any, x: Tensor, weight: Tensor, bias: Tensor, eps: float, out_dtype: torch.dtype
+    ) -> Tensor:
+        x = x.contiguous()
+        out = torch.empty(x.shape, dtype=out_dtype)
+        mean, rstd = torch.empty(x.shape[:-1]), torch.empty(x.shape[:-1])
+        _relabel.layer_norm(
+            _flat(x),
+            x.shape[-1],
+            _flat(weight),
+            _flat(bias),
+            eps,
+            _flat(out),
+            _flat(mean),
+            _flat(rstd),
+        )
+        ctx.save_for_backward(x, weight, mean, rstd)
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, Tensor, Tensor, None, None]:
+        x, weight, mean, rstd = ctx.saved_tensors
+        dx, dw, db = torch.empty_like(x), torch.empty_like(weight), torch.empty_like(weight)
+        _relabel.layer_norm_backward(
+            _flat(grad.contiguous()),
+            _flat(x),
+            x.shape[-1],
+            _flat(weight),
+            _flat(mean),
+            _flat(rstd),
+            _flat(dx),
+            _flat(dw),
+            _flat(db),
+        )
+        return dx, dw, db, None, None
+
+
+class LayerNorm(nn.LayerNorm):
+    """`nn.LayerNorm` over the last dim, for a norm whose output feeds a matmul.
+
+    Under bf16 autocast on CPU it is one Rust pass each way that writes bf16: the matmul
+    would cast the float32 output to bf16 anyway, and writing bf16 saves that pass (and
+    the cast of its gradient back). Without autocast there is no cast to save, and the
+    float32 path stays torch's own kernel (the reference the fast path is compared with).
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not torch.is_autocast_enabled("cpu") or x.dtype != torch.float32 or not _fusable(x):
+            return super().forward(x)
+        out_dtype = torch.get_autocast_dtype("cpu")
+        if out_dtype not in _FUSED:
+            return super().forward(x)
+        out: Tensor = _LayerNorm.apply(x, self.weight, self.bias, self.eps, out_dtype)
+        return out
+
+
 def dropout(x: Tensor, p: float, training: bool) -> Tensor:
     """`F.dropout(x, p, training)`; fused on CPU."""
     if not training or p == 0.0:

@@ -206,3 +206,82 @@ pub(super) fn use_openmp_team(gomp_parallel: usize) {
 pub(super) fn uses_openmp_team() -> bool {
     crate::team::uses_openmp()
 }
+
+/// LayerNorm of the rows of `x` (float32) into `out` (float32 or bf16 bits), with each
+/// row's mean and 1 / std into `mean`, `rstd`; GIL released.
+#[pyfunction]
+#[pyo3(signature = (x, d, gamma, beta, eps, out, mean, rstd, num_threads=0))]
+#[allow(clippy::too_many_arguments)]
+pub(super) fn layer_norm<'py>(
+    py: Python<'py>,
+    x: numpy::PyReadonlyArray1<'py, f32>,
+    d: usize,
+    gamma: numpy::PyReadonlyArray1<'py, f32>,
+    beta: numpy::PyReadonlyArray1<'py, f32>,
+    eps: f32,
+    out: Bound<'py, PyAny>,
+    mut mean: numpy::PyReadwriteArray1<'py, f32>,
+    mut rstd: numpy::PyReadwriteArray1<'py, f32>,
+    num_threads: usize,
+) -> PyResult<()> {
+    use crate::layernorm::layer_norm as run;
+    let x = contiguous(x.as_slice(), "x")?;
+    let (w, b) = (
+        contiguous(gamma.as_slice(), "gamma")?,
+        contiguous(beta.as_slice(), "beta")?,
+    );
+    let m = contiguous(mean.as_slice_mut(), "mean")?;
+    let r = contiguous(rstd.as_slice_mut(), "rstd")?;
+    let result = match flat_mut(&out, "out")? {
+        FlatMut::F32(mut o) => {
+            let o = contiguous(o.as_slice_mut(), "out")?;
+            py.detach(|| install(num_threads, || run(x, d, w, b, eps, o, m, r)))
+        }
+        FlatMut::Bf16(mut o) => {
+            let o = as_bf16_mut(contiguous(o.as_slice_mut(), "out")?);
+            py.detach(|| install(num_threads, || run(x, d, w, b, eps, o, m, r)))
+        }
+    };
+    result.map_err(|e| to_py(py, e))
+}
+
+/// Gradients of `layer_norm` from `dy` (float32 or bf16 bits): `dx`, `dgamma`, `dbeta`
+/// (float32, overwritten); GIL released.
+#[pyfunction]
+#[pyo3(signature = (dy, x, d, gamma, mean, rstd, dx, dgamma, dbeta, num_threads=0))]
+#[allow(clippy::too_many_arguments)]
+pub(super) fn layer_norm_backward<'py>(
+    py: Python<'py>,
+    dy: Bound<'py, PyAny>,
+    x: numpy::PyReadonlyArray1<'py, f32>,
+    d: usize,
+    gamma: numpy::PyReadonlyArray1<'py, f32>,
+    mean: numpy::PyReadonlyArray1<'py, f32>,
+    rstd: numpy::PyReadonlyArray1<'py, f32>,
+    mut dx: numpy::PyReadwriteArray1<'py, f32>,
+    mut dgamma: numpy::PyReadwriteArray1<'py, f32>,
+    mut dbeta: numpy::PyReadwriteArray1<'py, f32>,
+    num_threads: usize,
+) -> PyResult<()> {
+    use crate::layernorm::{layer_norm_backward as run, Moments};
+    let x = contiguous(x.as_slice(), "x")?;
+    let w = contiguous(gamma.as_slice(), "gamma")?;
+    let moments = Moments {
+        mean: contiguous(mean.as_slice(), "mean")?,
+        rstd: contiguous(rstd.as_slice(), "rstd")?,
+    };
+    let dx = contiguous(dx.as_slice_mut(), "dx")?;
+    let dw = contiguous(dgamma.as_slice_mut(), "dgamma")?;
+    let db = contiguous(dbeta.as_slice_mut(), "dbeta")?;
+    let result = match flat(&dy, "dy")? {
+        Flat::F32(g) => {
+            let g = contiguous(g.as_slice(), "dy")?;
+            py.detach(|| install(num_threads, || run(g, x, d, w, moments, dx, dw, db)))
+        }
+        Flat::Bf16(g) => {
+            let g = as_bf16(contiguous(g.as_slice(), "dy")?);
+            py.detach(|| install(num_threads, || run(g, x, d, w, moments, dx, dw, db)))
+        }
+    };
+    result.map_err(|e| to_py(py, e))
+}

@@ -311,6 +311,8 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kernels::softmax_dropout, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::use_openmp_team, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::uses_openmp_team, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::layer_norm, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::layer_norm_backward, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::softmax_dropout_backward, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
