@@ -68,6 +68,18 @@ pub fn check_len(field: &'static str, expected: usize, got: usize) -> Result<()>
     }
 }
 
+/// The number of rows of `row_len` in a flat array of `len`; errors (naming the row-length
+/// option `name`) unless `row_len >= 1` divides `len`.
+pub fn check_rows(name: &'static str, len: usize, row_len: usize) -> Result<usize> {
+    if row_len == 0 || !len.is_multiple_of(row_len) {
+        return Err(Error::InvalidOption {
+            name,
+            reason: format!("row length must be >= 1 and divide the length {len}, got {row_len}"),
+        });
+    }
+    Ok(len / row_len)
+}
+
 /// Index of the first NaN/inf in `values`, scanning chunks in parallel (None if all finite).
 pub fn find_non_finite(values: &[f32]) -> Option<usize> {
     use rayon::prelude::*;

@@ -31,7 +31,9 @@ pub fn layer_norm<O: Elem>(
     mean: &mut [f32],
     rstd: &mut [f32],
 ) -> Result<(), Error> {
-    let rows = check_shapes(x.len(), d, gamma.len(), beta.len())?;
+    let rows = crate::error::check_rows("d", x.len(), d)?;
+    crate::error::check_len("gamma", d, gamma.len())?;
+    crate::error::check_len("beta", d, beta.len())?;
     crate::error::check_len("out", x.len(), out.len())?;
     crate::error::check_len("mean", rows, mean.len())?;
     crate::error::check_len("rstd", rows, rstd.len())?;
@@ -65,7 +67,9 @@ pub fn layer_norm_backward<G: Elem>(
     dgamma: &mut [f32],
     dbeta: &mut [f32],
 ) -> Result<(), Error> {
-    let rows = check_shapes(x.len(), d, gamma.len(), dgamma.len())?;
+    let rows = crate::error::check_rows("d", x.len(), d)?;
+    crate::error::check_len("gamma", d, gamma.len())?;
+    crate::error::check_len("dgamma", d, dgamma.len())?;
     crate::error::check_len("dy", x.len(), dy.len())?;
     crate::error::check_len("dx", x.len(), dx.len())?;
     crate::error::check_len("dbeta", d, dbeta.len())?;
@@ -279,18 +283,6 @@ mod avx512 {
     }
 }
 
-fn check_shapes(len: usize, d: usize, gamma: usize, other: usize) -> Result<usize, Error> {
-    if d == 0 || !len.is_multiple_of(d) {
-        return Err(Error::InvalidOption {
-            name: "d",
-            reason: format!("row length must be >= 1 and divide the length {len}, got {d}"),
-        });
-    }
-    crate::error::check_len("gamma", d, gamma)?;
-    crate::error::check_len("beta", d, other)?;
-    Ok(len / d)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -423,5 +415,18 @@ mod tests {
         .is_err());
         assert!(layer_norm(&x, 0, &[], &[], 1e-5, &mut y, &mut m, &mut r).is_err());
         assert!(layer_norm(&x, 5, &[1.0; 5], &[0.0; 5], 1e-5, &mut y, &mut m, &mut r).is_ok());
+        let moments = Moments { mean: &m, rstd: &r };
+        let (mut dx, mut dw) = (vec![0f32; 10], vec![0f32; 4]);
+        let err = layer_norm_backward(
+            &x,
+            &x,
+            5,
+            &[1.0; 5],
+            moments,
+            &mut dx,
+            &mut dw,
+            &mut [0.0; 5],
+        );
+        assert!(err.unwrap_err().to_string().starts_with("dgamma"));
     }
 }

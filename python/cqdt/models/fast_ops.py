@@ -12,7 +12,8 @@ same mask from the same seed, so no mask is stored. The drop probability is
 `round(p * 2^16) / 2^16`, within 2^-17 of p. Each call draws its seed from torch's CPU
 generator, so `torch.manual_seed` and saved RNG states keep runs reproducible and
 resumable. The attention weights' softmax and dropout are one Rust pass each way
-(`_relabel.softmax_dropout`, float32 accumulation, the same mask as `dropout_apply`).
+(`_relabel.softmax_dropout`, float32 accumulation, the same mask as `dropout_apply`),
+and under bf16 autocast so is a LayerNorm that feeds a matmul (it writes the bf16 input).
 The kernels run on torch's own OpenMP threads (`cqdt.runtime.share_openmp_team`): between
 torch ops a separate pool shared the cores with torch's spinning workers and ran about 2x
 slower. Other devices, and dtypes other than float32/bf16, use PyTorch's ops.

@@ -1,5 +1,5 @@
-//! Bindings of the CDT trainer's kernels: fused dropout and attention softmax on flat
-//! float32 or bf16 arrays, and the switch to torch's OpenMP team.
+//! Bindings of the CDT trainer's kernels: fused dropout, attention softmax and LayerNorm on
+//! flat float32 or bf16 arrays, and the switch to torch's OpenMP team.
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;

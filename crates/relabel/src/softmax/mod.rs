@@ -22,7 +22,7 @@ pub fn softmax_dropout<E: Elem>(
     p: f64,
     seed: u64,
 ) -> Result<(), Error> {
-    check_rows(scores.len(), n)?;
+    crate::error::check_rows("n", scores.len(), n)?;
     crate::error::check_len("probs", scores.len(), probs.len())?;
     let law = Law::new(p)?;
     let step = task_len(n);
@@ -52,7 +52,7 @@ pub fn softmax_dropout_backward<G: Elem, O: Elem>(
     p: f64,
     seed: u64,
 ) -> Result<(), Error> {
-    check_rows(grad.len(), n)?;
+    crate::error::check_rows("n", grad.len(), n)?;
     crate::error::check_len("probs", grad.len(), probs.len())?;
     crate::error::check_len("out", grad.len(), out.len())?;
     let law = Law::new(p)?;
@@ -70,16 +70,6 @@ pub fn softmax_dropout_backward<G: Elem, O: Elem>(
         }
         backward_task(g, pr, o, n, start, law, seed);
     });
-    Ok(())
-}
-
-fn check_rows(len: usize, n: usize) -> Result<(), Error> {
-    if n == 0 || !len.is_multiple_of(n) {
-        return Err(Error::InvalidOption {
-            name: "n",
-            reason: format!("row length must be >= 1 and divide the length {len}, got {n}"),
-        });
-    }
     Ok(())
 }
 
