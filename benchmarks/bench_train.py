@@ -8,6 +8,9 @@
     slicing (`np.random.choice(p)` + `random.randint`) collated by a `DataLoader`, AdamW,
     glibc's allocator defaults (as OSRL runs); and the same step with (a)'s allocator
     setting (`osrl_kept_memory`), to separate that setting from the rest.
+(c) cqdt on the portable path (`cqdt_portable`): fp32, the Rust kernels' portable loops,
+    rayon; what an AVX2-only CPU runs (`--no-portable` skips it). On such a CPU (a) is the
+    same step, fp32 too.
 Also: an fp32-eager vs fast-path loss curve on identical batches, and one 20-episode
 CarCircle evaluation with batched envs vs one env at a time.
 
@@ -30,9 +33,16 @@ from torch import nn
 from torch.utils.data import DataLoader, IterableDataset
 
 import cqdt
+from cqdt import _relabel
 from cqdt.pipeline import packaged_dataset
 from cqdt.presets import preset
-from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
+from cqdt.runtime import (
+    cpu_supports_bf16,
+    keep_freed_memory,
+    numeric_path,
+    portable_kernels,
+    share_openmp_team,
+)
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
 
 K = 10
@@ -187,20 +197,29 @@ def osrl_stepper(data, offsets, batch: int, kept_memory: bool = False):  # type:
     return step, {}
 
 
-def cqdt_stepper(relabeled, batch: int, compile_: bool):  # type: ignore[no-untyped-def]
-    """A closure doing one cqdt update; returns (data seconds, model seconds)."""
+def cqdt_stepper(relabeled, batch: int, compile_: bool, portable: bool = False):  # type: ignore[no-untyped-def]
+    """A closure doing one cqdt update; returns (data seconds, model seconds).
+
+    `portable`: what `CQDT_KERNELS=portable` runs, i.e. fp32 (no bf16 autocast), the Rust
+    kernels' portable loops and rayon in place of torch's OpenMP team. Those two settings
+    are process-wide, so each stepper sets its own before every step. torch's own kernels
+    stay at this process's ISA (run the script under `ATEN_CPU_CAPABILITY=avx2
+    ONEDNN_MAX_CPU_ISA=AVX2` to match an AVX2-only CPU there too).
+    """
     torch.manual_seed(0)
-    cfg = preset("paper", batch_size=batch, compile=compile_)
+    cfg = preset("paper", batch_size=batch, compile=compile_, bf16="off" if portable else "auto")
     trainer = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
     sampler = cqdt.SequenceSampler(relabeled, K, seed=0, weights="cost_linear", window="osrl")
 
     def step() -> tuple[float, float]:
         keep_freed_memory(cfg.keep_freed_memory)
+        _relabel.force_portable_kernels(portable or portable_kernels())
+        share_openmp_team(not portable)  # (stays off under CQDT_KERNELS=portable)
         b, d = _timed(lambda: batch_to_tensors(sampler.sample(batch), torch.device("cpu")))
         _, m = _timed(lambda: float(trainer.step(b)["train/loss"]))
         return d, m
 
-    return step, {"bf16": trainer.bf16, "compiled": compile_}
+    return step, {"bf16": trainer.bf16, "compiled": compile_, "portable": portable}
 
 
 def bench_interleaved(steppers: dict[str, Any], steps: int, warmup: int) -> dict[str, Any]:
@@ -287,6 +306,9 @@ def main() -> None:
     ap.add_argument("--curve-steps", type=int, default=300)
     ap.add_argument("--curve-batch", type=int, default=64)
     ap.add_argument("--eval-episodes", type=int, default=20)
+    ap.add_argument(
+        "--no-portable", action="store_true", help="skip the portable (fp32, portable loops) step"
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     data = cqdt.load_dsrl(packaged_dataset("carcircle_small.hdf5"))
@@ -295,6 +317,7 @@ def main() -> None:
     res: dict[str, Any] = {
         "threads": args.threads,
         "cpu_bf16": cpu_supports_bf16(),
+        "numeric_path": numeric_path(),
         "torch": torch.__version__,
         "n_steps_dataset": int(offsets[-1]),
     }
@@ -305,12 +328,19 @@ def main() -> None:
             "osrl_kept_memory": osrl_stepper(data, offsets, b, kept_memory=True),
             "cqdt_eager": cqdt_stepper(relabeled, b, False),
         }
+        if not args.no_portable:
+            steppers["cqdt_portable"] = cqdt_stepper(relabeled, b, False, portable=True)
         if args.compile:
             steppers["cqdt_compiled"] = cqdt_stepper(relabeled, b, True)
         row = bench_interleaved(steppers, steps, warmup=3 if args.compile else 1)
-        best = max(v["steps_per_s"] for k, v in row.items() if not k.startswith("osrl"))
+        fast = [k for k in row if not k.startswith("osrl") and k != "cqdt_portable"]
+        best = max(row[k]["steps_per_s"] for k in fast)
         row["speedup_vs_osrl"] = best / row["osrl"]["steps_per_s"]
         row["speedup_vs_osrl_kept_memory"] = best / row["osrl_kept_memory"]["steps_per_s"]
+        if "cqdt_portable" in row:
+            row["portable_speedup_vs_osrl"] = (
+                row["cqdt_portable"]["steps_per_s"] / row["osrl"]["steps_per_s"]
+            )
         row["steps_timed"] = steps
         res[f"batch_{b}"] = row
     if args.curve_steps:

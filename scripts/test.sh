@@ -21,3 +21,14 @@ step "ruff check";            ruff check python tests benchmarks
 step "ruff format --check";   ruff format --check python tests benchmarks
 step "mypy";                  mypy
 step "pytest";                python -m pytest -q "$@"
+# The kernel and learning tests again on the portable numeric path: the Rust kernels'
+# portable loops, no bf16 autocast, rayon, and torch's AVX2 kernels, i.e. what an
+# AVX2-only CPU computes. On a CPU with no AVX-512 or AMX at all that is what the run
+# above already did, so it is not repeated there.
+step "pytest (portable numeric path)"
+if grep -qE '^flags.* (avx512[a-z0-9_]*|amx[a-z0-9_]*)( |$)' /proc/cpuinfo 2>/dev/null; then
+    CQDT_KERNELS=portable ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 \
+        python -m pytest -q -m numeric "$@"
+else
+    echo "this CPU has no AVX-512 or AMX: its default path is the portable one (tested above)"
+fi

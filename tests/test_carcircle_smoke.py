@@ -19,6 +19,8 @@ from cqdt.evaluate import evaluate_targets
 from cqdt.presets import preset
 from cqdt.train import load_policy, train
 
+pytestmark = pytest.mark.numeric  # kernel/learning: run again on the portable path
+
 SWEEP = (0.0, 50.0, 100.0)
 
 

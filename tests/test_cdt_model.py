@@ -14,6 +14,8 @@ from cqdt.models.cdt import CDT, CausalSelfAttention, gaussian_terms
 from cqdt.presets import preset
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model, cdt_loss, use_bf16
 
+pytestmark = pytest.mark.numeric  # kernel/learning: run again on the portable path
+
 torch.set_num_threads(1)
 
 

@@ -10,7 +10,7 @@ from test_critics_cmdp import lane_cmdp, single_thread, tiny_config  # noqa: F40
 
 from cqdt.critics import CriticBank, discounted_threshold
 from cqdt.critics.checkpoint import load_checkpoint
-from cqdt.critics.cpq import Batch, CPQModel, critic_targets
+from cqdt.critics.cpq import Batch, CPQModel, actor_objective, critic_targets
 from cqdt.critics.train import _train
 
 
@@ -196,3 +196,22 @@ def test_actor_bc_keeps_the_policy_on_the_data(tmp_path) -> None:  # type: ignor
         first[bc] = float(CriticBank.load(run).policy(0)(start)[0, 0])
     assert first[0.0] > 0.8, first
     assert abs(first[0.01] - lanes_mean) < 0.15, first
+
+
+def test_actor_objective_descends_cost_only_where_the_gate_is_shut() -> None:
+    # Two κ rows, three samples: the threshold lets samples with Q_c <= θ through.
+    qr = torch.tensor([[1.0, 2.0, 3.0], [1.0, 2.0, 3.0]], requires_grad=True)
+    qc = torch.tensor([[0.5, 5.0, 9.0], [0.5, 5.0, 9.0]], requires_grad=True)
+    thres = torch.tensor([4.0, 10.0])
+    obj, gate = actor_objective(qr, qc, thres, "zero")
+    torch.testing.assert_close(gate, torch.tensor([[1.0, 0.0, 0.0], [1.0, 1.0, 1.0]]))
+    torch.testing.assert_close(obj, torch.tensor([[1.0, 0.0, 0.0], [1.0, 2.0, 3.0]]))
+    obj.sum().backward()
+    assert qc.grad is None or not qc.grad.any()  # CPQ: no push away from the cost
+    qr.grad = qc.grad = None
+    obj, _ = actor_objective(qr, qc, thres, "cost")
+    torch.testing.assert_close(obj, torch.tensor([[1.0, -5.0, -9.0], [1.0, 2.0, 3.0]]))
+    obj.sum().backward()
+    assert qc.grad is not None and qr.grad is not None
+    torch.testing.assert_close(qc.grad, -(1.0 - gate))  # ascent on -Q_c where shut
+    torch.testing.assert_close(qr.grad, gate)

@@ -8,6 +8,8 @@ from test_critics_cmdp import discounted_to_go, lane_cmdp, single_thread, tiny_c
 
 from cqdt.critics import CriticBank, train_cpq
 
+pytestmark = pytest.mark.numeric  # kernel/learning: run again on the portable path
+
 LENGTH, GAMMA = 10, 0.9
 
 

@@ -13,6 +13,7 @@ import pytest
 
 from cqdt import config, io, metrics
 from cqdt.cli import COMMANDS, main
+from cqdt.runtime import portable_kernels
 
 
 def test_atomic_write_leaves_old_file_on_failure(tmp_path):
@@ -125,6 +126,7 @@ def test_keep_freed_memory_stops_page_faults_on_reallocation():
     assert kept < default / 8
 
 
+@pytest.mark.numeric
 def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
     # The kernels run on torch's OpenMP team when there is one (Linux wheels: libgomp);
     # which threads run them must not change a single bit.
@@ -138,6 +140,7 @@ def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
     scores = rng.standard_normal(40 * 5000).astype(np.float32)
     results = []
     has_gomp = sys.platform == "linux" and "backend: OpenMP" in torch.__config__.parallel_info()
+    has_gomp = has_gomp and not portable_kernels()  # CQDT_KERNELS=portable keeps rayon
     try:
         for enabled in (True, False):
             assert share_openmp_team(enabled) == (enabled and has_gomp)
@@ -154,6 +157,7 @@ def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
         assert np.array_equal(on_team, on_rayon)
 
 
+@pytest.mark.numeric
 def test_kernels_share_torchs_team_on_first_use_unless_the_process_chose():
     # Fresh processes: the choice is process-wide.
     code = """
@@ -170,9 +174,11 @@ print(_relabel.uses_openmp_team(), runtime._gomp_parallel() is not None)
             [sys.executable, "-c", code, arg], check=True, capture_output=True, text=True
         ).stdout.split()
         uses, has_gomp = out[0] == "True", out[1] == "True"
+        has_gomp = has_gomp and not portable_kernels()  # CQDT_KERNELS=portable keeps rayon
         assert uses == (want_if_gomp and has_gomp), (arg, out)
 
 
+@pytest.mark.numeric
 def test_training_kernels_reject_bad_shapes():
     from cqdt import _relabel
 

@@ -77,6 +77,9 @@ def cpq_config(name: str) -> Any:
     if name == "toy":  # 5-step horizon, 15-dim one-hot states: a few thousand updates suffice
         # The episode truly ends at H, so no bootstrapping through the timeout; OSRL's
         # constant penalty gave far better toy critics than the paper's (checked by hand).
+        # CPQ's own actor loss collapsed the κ = 10 critic on 4 of 6 seeds (Q_c over κ
+        # everywhere, so the gate is shut and the actor gets no gradient); descending Q_c
+        # where the gate is shut gave 6 of 6 good critics (docs/toy.md).
         return dataclasses.replace(
             CPQConfig.preset("cpu-small"),
             actor_hidden=(64, 64),
@@ -87,6 +90,7 @@ def cpq_config(name: str) -> Any:
             vae_steps=500,
             amp="off",
             penalty="osrl",
+            actor_unsafe="cost",
             bootstrap_timeouts=False,
             checkpoint_every=500,
             log_every=500,

@@ -1,4 +1,4 @@
-"""Process-wide run helpers: device choice, seeding, CPU feature detection."""
+"""Process-wide run helpers: device choice, seeding, CPU feature detection, kernel path."""
 
 from __future__ import annotations
 
@@ -28,14 +28,82 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def cpu_supports_bf16() -> bool:
-    """True when this CPU has native bf16 matmul (AMX-BF16 or AVX512-BF16); detected."""
+#: Selects the numeric path of the CPU code: `auto` (default) or `portable`.
+KERNELS_ENV = "CQDT_KERNELS"
+_KERNEL_MODES = ("auto", "portable")
+
+
+def kernels_mode() -> str:
+    """`CQDT_KERNELS`: `auto` (default: the fastest path this CPU has) or `portable`.
+
+    Why: the AVX-512/bf16 path and the portable one round differently, so a result can
+    depend on the CPU a run lands on. `portable` makes any x86-64 CPU compute what an
+    AVX2-only one computes: the Rust kernels' portable loops, no bf16 autocast, and
+    rayon in place of torch's OpenMP team. (torch picks its own kernels by ISA too: set
+    `ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2` with it, before torch is imported,
+    to match torch's side as well; scripts/test.sh does.)
+    """
+    value = os.environ.get(KERNELS_ENV, "auto").strip().lower() or "auto"
+    if value not in _KERNEL_MODES:
+        from cqdt.errors import ConfigError
+
+        raise ConfigError(f"{KERNELS_ENV}={value!r}: expected one of {', '.join(_KERNEL_MODES)}")
+    return value
+
+
+def portable_kernels() -> bool:
+    """Whether `CQDT_KERNELS=portable` forces the portable numeric path."""
+    return kernels_mode() == "portable"
+
+
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags as /proc/cpuinfo spells them (empty where unreadable)."""
     try:
         with open("/proc/cpuinfo") as fh:
-            flags = fh.read()
+            for line in fh:
+                if line.startswith("flags"):
+                    return frozenset(line.split(":", 1)[1].split())
     except OSError:
+        pass
+    return frozenset()
+
+
+def cpu_supports_bf16() -> bool:
+    """True when this CPU has native bf16 matmul (AMX-BF16 or AVX512-BF16) and the
+    portable path is not forced: what `bf16="auto"` and `amp="auto"` autocast on."""
+    if portable_kernels():
         return False
+    flags = cpu_flags()
     return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def kernel_path() -> str:
+    """The loops the Rust training kernels run: "avx512" (every feature they are compiled
+    for is present and the portable path is not forced) or "portable"."""
+    from cqdt import _relabel
+
+    kernels_mode()  # a bad CQDT_KERNELS value is an error here, not a silent "auto"
+    return _relabel.kernel_path()
+
+
+def numeric_path() -> dict[str, object]:
+    """What decides this process's rounding, for benchmark and result records."""
+    import torch
+
+    return {
+        "kernels_mode": kernels_mode(),
+        "rust_kernels": kernel_path(),
+        "bf16_autocast": cpu_supports_bf16(),
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", ""),
+        "avx512": all(f in cpu_flags() for f in _avx512_features()),
+    }
+
+
+def _avx512_features() -> list[str]:
+    from cqdt import _relabel
+
+    return _relabel.avx512_features()
 
 
 def default_num_threads() -> int:
@@ -106,12 +174,13 @@ def share_openmp_team(enabled: bool = True) -> bool:
     (measured); on torch's own team they find its workers awake. Needs torch's runtime
     to be libgomp, loaded in this process (Linux wheels); elsewhere the kernels keep rayon.
     Process-wide; results are the same either way. Returns whether the team is used.
+    Under `CQDT_KERNELS=portable` the kernels keep rayon whatever `enabled` says.
     """
     from cqdt import _relabel
 
     global _team_chosen
     _team_chosen = True
-    address = _gomp_parallel() if enabled else None
+    address = _gomp_parallel() if enabled and not portable_kernels() else None
     _relabel.use_openmp_team(address or 0)
     return address is not None
 

@@ -46,7 +46,7 @@ pub fn layer_norm<O: Elem>(
     type Task<'a, O> = ((&'a [f32], &'a mut [O]), (&'a mut [f32], &'a mut [f32]));
     crate::team::for_each(tasks, |_, ((xs, os), (ms, rs)): Task<'_, O>| {
         #[cfg(target_arch = "x86_64")]
-        if crate::masks::has_avx512() {
+        if crate::isa::use_avx512() {
             // SAFETY: the CPU has the features the function is compiled for.
             return unsafe { avx512::forward(xs, d, gamma, beta, eps, os, ms, rs) };
         }
@@ -102,7 +102,7 @@ pub fn layer_norm_backward<G: Elem>(
         tasks,
         |_, ((((g, xs), dxs), (ms, rs)), part): Task<'_, G>| {
             #[cfg(target_arch = "x86_64")]
-            if crate::masks::has_avx512() {
+            if crate::isa::use_avx512() {
                 // SAFETY: the CPU has the features the function is compiled for.
                 return unsafe { avx512::backward(g, xs, d, gamma, ms, rs, dxs, part) };
             }

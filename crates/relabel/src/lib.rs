@@ -5,7 +5,8 @@
 //! * [`pareto`]: PF(κ) queries and the paper's Algorithm 4; [`osrl_pf`]: OSRL's variant.
 //! * [`windows`]: Algorithm 5 consistent K-windows; [`sampler`]: parallel batch gather.
 //! * [`masks`], [`softmax`]: fused dropout and attention softmax for the CDT trainer;
-//!   [`team`] runs them on the host's OpenMP threads.
+//!   [`team`] runs them on the host's OpenMP threads, [`isa`] picks their AVX-512 or
+//!   portable loops.
 //!
 //! The core is plain Rust (no PyO3), so `cargo test` needs no Python; the `python`
 //! feature adds the thin bindings in `python/`.
@@ -13,6 +14,7 @@
 pub mod alloc;
 pub mod episodes;
 pub mod error;
+pub mod isa;
 pub mod label;
 pub mod layernorm;
 pub mod masks;

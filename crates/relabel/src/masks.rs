@@ -99,7 +99,7 @@ pub fn dropout<I: Elem, O: Elem>(
     crate::team::for_each(chunks, |c, (o, i): (&mut [O], &[I])| {
         let rng = Rng::stream(seed, c as u64, 0);
         #[cfg(target_arch = "x86_64")]
-        if has_avx512() {
+        if crate::isa::use_avx512() {
             // SAFETY: the CPU has the features the function is compiled for.
             return unsafe { scale_avx512(o, i, law, &rng) };
         }
@@ -126,7 +126,7 @@ pub fn dropout_add<I: Elem>(
     crate::team::for_each(chunks, |c, (o, (xs, hs)): (&mut [f32], (&[f32], &[I]))| {
         let rng = Rng::stream(seed, c as u64, 0);
         #[cfg(target_arch = "x86_64")]
-        if has_avx512() {
+        if crate::isa::use_avx512() {
             // SAFETY: the CPU has the features the function is compiled for.
             return unsafe { add_avx512(o, xs, hs, law, &rng) };
         }
@@ -140,13 +140,7 @@ fn check_same(expected: usize, got: usize, field: &'static str) -> Result<(), Er
 }
 
 /// AVX-512 lets the 64-bit multiplies of the generator and the bf16 rounding vectorise
-/// (about 3x faster than the baseline x86-64 build).
-#[cfg(target_arch = "x86_64")]
-pub(crate) fn has_avx512() -> bool {
-    std::arch::is_x86_feature_detected!("avx512dq")
-        && std::arch::is_x86_feature_detected!("avx512bw")
-}
-
+/// (about 3x faster than the baseline x86-64 build); the same loop, the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
 unsafe fn scale_avx512<I: Elem, O: Elem>(out: &mut [O], input: &[I], law: Law, rng: &Rng) {

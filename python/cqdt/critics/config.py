@@ -53,6 +53,10 @@ class CPQConfig:
     actor_bc: float = field(
         0.0, "TD3+BC weight a: actor loss -a*gate*Qr/mean|gate*Qr| + |pi - a_data|^2; 0 = CPQ"
     )
+    actor_unsafe: Literal["zero", "cost"] = field(
+        "zero",
+        "actor samples with Qc > threshold: zero = CPQ (no gradient); cost = descend Qc (CRPO)",
+    )
     ood_quantile: float = field(0.9, "d = this quantile of the VAE KL over dataset pairs")
     ood_threshold: float | None = field(None, "fixed KL threshold d; None = calibrate")
     osrl_ood_quantile: float = field(0.75, "per-batch KL quantile flagging OOD (penalty=osrl)")
@@ -139,6 +143,10 @@ class CPQConfig:
             )
         if not (math.isfinite(self.actor_bc) and self.actor_bc >= 0):
             raise ConfigError(f"CPQConfig.actor_bc must be finite and >= 0, got {self.actor_bc}")
+        if self.actor_unsafe not in ("zero", "cost"):
+            raise ConfigError(
+                f"CPQConfig.actor_unsafe must be zero or cost, got {self.actor_unsafe!r}"
+            )
         if self.log_alpha_min > self.log_alpha_max:
             raise ConfigError("CPQConfig.log_alpha_min must be <= log_alpha_max")
         if self.penalty not in ("paper", "osrl"):

@@ -190,6 +190,22 @@ def _chunked_kl(model: CPQModel, obs_k: torch.Tensor, act: torch.Tensor) -> torc
 _KL_BLOCK_ROWS = 16384
 
 
+def actor_objective(
+    qr_pi: torch.Tensor, qc_pi: torch.Tensor, q_thres: torch.Tensor, unsafe: str
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-sample actor objective [m, B] to maximise, and the gate 𝟙[Q_c ≤ θ] [m, B].
+
+    CPQ (Eq. 3, `unsafe="zero"`): gate·Q_r, so a sample over the threshold gives no
+    gradient at all. `unsafe="cost"`: gate·Q_r − (1 − gate)·Q_c, so such a sample lowers
+    its cost instead (CRPO's switch); with every gate shut CPQ's actor would never move.
+    """
+    gate = (qc_pi <= q_thres[:, None]).float().detach()
+    objective = gate * qr_pi
+    if unsafe == "cost":
+        objective = objective - (1.0 - gate) * qc_pi
+    return objective, gate
+
+
 def cpq_step(
     model: CPQModel,
     opt: CPQOptimizers,
@@ -237,8 +253,10 @@ def cpq_step(
     opt.critic_r.step()
     opt.critic_c.step()
 
-    # Actor (Eq. 3): maximise 𝟙[Qc ≤ q_thres]·Qr with the critics frozen (`actor_bc` > 0
-    # adds TD3+BC's behaviour term, a documented deviation from CPQ).
+    # Actor (Eq. 3): maximise 𝟙[Qc ≤ q_thres]·Qr with the critics frozen. Two documented
+    # deviations from CPQ: `actor_bc` > 0 adds TD3+BC's behaviour term, and
+    # `actor_unsafe="cost"` makes a sample whose gate is shut lower Q_c instead of giving
+    # no gradient at all.
     model.critic_r.requires_grad_(False)
     model.critic_c.requires_grad_(False)
     noise = torch.randn(batch.act.shape, generator=gen, device=device)
@@ -246,8 +264,7 @@ def cpq_step(
         a_pi = model.actor.sample(batch.obs, noise)
         qr_pi = model.critic_r.value(batch.obs, a_pi)
         qc_pi = model.critic_c.value(batch.obs, a_pi)
-        gate_pi = (qc_pi <= model.q_thres[:, None]).float().detach()
-        gated = gate_pi * qr_pi
+        gated, gate_pi = actor_objective(qr_pi, qc_pi, model.q_thres, cfg.actor_unsafe)
         if cfg.actor_bc > 0:  # TD3+BC: keep π near the data, Q term normalised per κ
             scale = cfg.actor_bc / gated.detach().abs().mean(-1).clamp(min=1e-6)
             bc = (a_pi.float() - act_m).pow(2).sum(-1).mean(-1)

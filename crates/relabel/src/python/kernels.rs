@@ -201,6 +201,25 @@ pub(super) fn use_openmp_team(gomp_parallel: usize) {
     unsafe { crate::team::use_openmp(gomp_parallel) }
 }
 
+/// The loops the kernels run now: "avx512" or "portable" (`cqdt.runtime.kernel_path`).
+#[pyfunction]
+pub(super) fn kernel_path() -> &'static str {
+    crate::isa::active().name()
+}
+
+/// Force the kernels' portable loops for the whole process (`False`: detect again);
+/// overrides `CQDT_KERNELS`.
+#[pyfunction]
+pub(super) fn force_portable_kernels(portable: bool) {
+    crate::isa::force_portable(portable)
+}
+
+/// The CPU features the AVX-512 loops are compiled for (all must be present to use them).
+#[pyfunction]
+pub(super) fn avx512_features() -> Vec<&'static str> {
+    crate::isa::AVX512_FEATURES.to_vec()
+}
+
 /// Whether the kernels' loops run on a registered OpenMP team.
 #[pyfunction]
 pub(super) fn uses_openmp_team() -> bool {

@@ -311,6 +311,9 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kernels::softmax_dropout, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::use_openmp_team, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::uses_openmp_team, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::kernel_path, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::force_portable_kernels, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels::avx512_features, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::layer_norm, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::layer_norm_backward, m)?)?;
     m.add_function(wrap_pyfunction!(kernels::softmax_dropout_backward, m)?)?;

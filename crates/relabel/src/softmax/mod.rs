@@ -33,7 +33,7 @@ pub fn softmax_dropout<E: Elem>(
     crate::team::for_each(tasks, |t, (s, pr): (&mut [E], &mut [f32])| {
         let start = t * step;
         #[cfg(target_arch = "x86_64")]
-        if crate::masks::has_avx512() {
+        if crate::isa::use_avx512() {
             // SAFETY: the CPU has the features the function is compiled for.
             return unsafe { avx512::forward(s, pr, n, start, law, seed) };
         }
@@ -64,7 +64,7 @@ pub fn softmax_dropout_backward<G: Elem, O: Elem>(
     crate::team::for_each(tasks, |t, (o, (g, pr)): (&mut [O], (&[G], &[f32]))| {
         let start = t * step;
         #[cfg(target_arch = "x86_64")]
-        if crate::masks::has_avx512() {
+        if crate::isa::use_avx512() {
             // SAFETY: the CPU has the features the function is compiled for.
             return unsafe { avx512::backward(g, pr, o, n, start, law, seed) };
         }

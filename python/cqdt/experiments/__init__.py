@@ -1,0 +1,1 @@
+"""Experiments of the paper that run as one Python function (the toy stitching CMDP)."""
