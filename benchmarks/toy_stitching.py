@@ -61,11 +61,12 @@ def main() -> None:
     print(json.dumps({"numeric_path": numeric_path()}), flush=True)
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.jobs) as pool:
-        critic_seeds = [0] if a.shared_critics else a.seeds
+        needs = any(algo != "cdt" for algo in a.algos)
+        critic_seeds = ([0] if a.shared_critics else a.seeds) if needs else []
         dirs = pool.starmap(critics_for, [(s, a.out) for s in critic_seeds])
         banks = dict(zip(critic_seeds, dirs, strict=True))
         jobs = [
-            (algo, s, a.steps, a.out, banks[0 if a.shared_critics else s] if algo != "cdt" else "")
+            (algo, s, a.steps, a.out, "" if algo == "cdt" else banks[0 if a.shared_critics else s])
             for s in a.seeds
             for algo in a.algos
         ]

@@ -118,7 +118,12 @@ PRESETS: dict[str, dict[str, object]] = {
         "attention_dropout": 0.0,
         "residual_dropout": 0.0,
         "embedding_dropout": 0.0,
-        "reward_scale": 1.0,
+        # Returns <= 25 and costs <= 60 enter the model as <= 1.25 and <= 3: the return and
+        # cost tokens are LayerNorm'ed (OSRL's embed_ln), and a scalar token much larger
+        # than the time embedding keeps only its sign there. At scale 1 the DT could not
+        # read its RTG at all within 1000 updates (docs/toy.md).
+        "reward_scale": 0.05,
+        "cost_scale": 0.05,
         "cost_transform": False,
         "batch_size": 64,
         "update_steps": 1500,
