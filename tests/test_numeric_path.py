@@ -106,3 +106,17 @@ def test_both_kernel_paths_agree_with_a_numpy_softmax_and_layernorm() -> None:
             assert kernel_path() == ("portable" if portable else was)
     finally:
         _relabel.force_portable_kernels(was == "portable")
+
+
+def test_the_cli_names_a_bad_switch_value_in_one_line(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    env = os.environ | {"CQDT_KERNELS": "fast"}
+    out = subprocess.run(
+        [sys.executable, "-m", "cqdt.cli", "dataset", "info", str(tmp_path / "x.hdf5")],
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines() == [
+        "cqdt dataset: error: CQDT_KERNELS='fast': expected one of auto, portable"
+    ]

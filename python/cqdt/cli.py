@@ -29,13 +29,20 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("cqdt.commands.evaluate", "evaluate a trained policy in its environment"),
 }
 
+ENVIRONMENT = """environment:
+  CQDT_KERNELS       auto (default) or portable: the Rust kernels' portable loops, fp32 and
+                     rayon on any CPU (with ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2,
+                     what an AVX2-only CPU computes; README "Numeric paths")
+  CQDT_NUM_THREADS   threads of the Rust data path (default: all cores)"""
+
 
 def _top_parser() -> argparse.ArgumentParser:
     lines = "\n".join(f"  {name:<12} {text}" for name, (_, text) in COMMANDS.items())
     return argparse.ArgumentParser(
         prog="cqdt",
         description="Constrained Q-learning Decision Transformer (safe offline RL).",
-        epilog=f"commands:\n{lines}\n\nRun `cqdt COMMAND --help` for a command's options.",
+        epilog=f"commands:\n{lines}\n\nRun `cqdt COMMAND --help` for a command's options.\n\n"
+        + ENVIRONMENT,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
 
@@ -70,6 +77,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     from cqdt.errors import CQDTError
 
     try:
+        from cqdt.runtime import kernels_mode
+
+        kernels_mode()  # a bad CQDT_KERNELS is a one-line error before any work
         code = module.main(ns)
     except CQDTError as err:
         print(f"cqdt {name}: error: {err}", file=sys.stderr)
