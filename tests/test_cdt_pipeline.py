@@ -39,6 +39,27 @@ def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:
         preset("toy", not_a_field=1)
 
 
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("clip_grad", -1.0),
+        ("clip_grad", float("nan")),
+        ("init_temperature", float("nan")),
+        ("lr", float("inf")),
+        ("target_return", float("nan")),
+    ],
+)
+def test_train_refuses_non_finite_or_negative_settings(
+    tmp_path: Path, field: str, value: float
+) -> None:
+    from cqdt.train import train
+
+    cfg = preset("toy", task="toy", algo="cdt", out=str(tmp_path / "run"), **{field: value})
+    with pytest.raises(ConfigError, match=f"TrainConfig.{field} must be finite"):
+        train(cfg, quiet=True)
+    assert not (tmp_path / "run").exists()  # refused before anything was written
+
+
 def test_paper_preset_is_table5() -> None:
     cfg = preset("paper")
     assert (cfg.embedding_dim, cfg.num_layers, cfg.num_heads, cfg.seq_len) == (128, 3, 8, 10)

@@ -160,6 +160,11 @@ def test_cli_collect_info_transform(tmp_path: Path, capsys: pytest.CaptureFixtur
     np.testing.assert_allclose(trajectory_returns(s)[0], r0, rtol=1e-5)
     assert np.count_nonzero(s["rewards"]) <= 60
     assert "sparse_reward" in read_attrs(sparse)["transform"]
+    before = out.read_bytes()
+    same = str(tmp_path / "." / out.name)  # the same file, spelled differently
+    assert cli.main(["dataset", "transform", str(out), same, "--sparse-reward"]) == 2
+    assert "is the input file" in capsys.readouterr().err
+    assert out.read_bytes() == before
     (tmp_path / "junk.hdf5").write_text("junk")
     assert cli.main(["dataset", "info", str(tmp_path / "junk.hdf5"), "--no-plot"]) == 2
     assert "not an HDF5 file" in capsys.readouterr().err

@@ -71,6 +71,18 @@ def test_k_below_one():
         cqdt.consistent_windows([1.0], [0.0], [1.0], [0.0], [0, 1], [0], 0)
 
 
+def test_oversized_requests_are_errors_not_aborts():
+    # These used to panic with "capacity overflow" or abort the process on allocation.
+    with pytest.raises(E, match=r"K \(context_len\): 4611686018427387904 is more than"):
+        cqdt.consistent_windows([1.0], [0.0], [1.0], [0.0], [0, 1], [0], 2**62)
+    starts = np.zeros(2**11, np.int64)
+    with pytest.raises(E, match="batch size x K"):
+        cqdt.consistent_windows([1.0], [0.0], [1.0], [0.0], [0, 1], starts, 2**20)
+    for n in (10**9, 2**63):
+        with pytest.raises(E, match=f"pf_samples: {n} is more than"):
+            cqdt.relabel_dataset(_d(), mode="none", pf_method="paper", pf_samples=n)
+
+
 def test_critic_shapes():
     d = _d()
     n = len(d["rewards"])

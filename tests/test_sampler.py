@@ -127,3 +127,17 @@ def test_preallocated_buffers_give_the_same_batches():
     bad["states"] = bad["states"][:, :, :2].copy()
     with pytest.raises(ValueError, match="states"):
         b.sample(64, out=bad)
+
+
+def test_read_only_and_shared_buffers_are_errors_not_panics():
+    # numpy's own borrow check panicked (PanicException) before the sampler's checks ran.
+    _, data = _data(n_traj=10)
+    s = cqdt.SequenceSampler(data, 5, seed=0)
+    read_only = s.buffers(8)
+    read_only["states"].setflags(write=False)
+    with pytest.raises(ValueError, match=r'out\["states"\]: not writable'):
+        s.sample(8, out=read_only)
+    shared = s.buffers(8)
+    shared["costs"] = shared["rewards"]  # one array under two keys
+    with pytest.raises(ValueError, match=r'out\["costs"\]: .*shared'):
+        s.sample(8, out=shared)

@@ -58,8 +58,12 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(
             f"embedding_dim {cfg.embedding_dim} is not divisible by num_heads {cfg.num_heads}"
         )
-    if not (cfg.lr > 0 and math.isfinite(cfg.lr)) or cfg.init_temperature <= 0:
-        raise ConfigError("TrainConfig.lr and init_temperature must be finite and > 0")
+    for name in ("lr", "init_temperature", "clip_grad"):
+        value = getattr(cfg, name)
+        if not (math.isfinite(value) and value > 0):  # NaN fails both tests
+            raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {value}")
+    if cfg.target_return is not None and not math.isfinite(cfg.target_return):
+        raise ConfigError(f"TrainConfig.target_return must be finite, got {cfg.target_return}")
 
 
 def _check_same_config(cfg: TrainConfig, out: Path) -> None:

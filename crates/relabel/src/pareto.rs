@@ -72,12 +72,29 @@ pub struct Augment {
 /// Algorithm 4 (paper): for i = 1..N draw κ_i ~ U(c_min, c_max), ρ_i ~ U(PF(κ_i), r_max),
 /// take τ* = argmax{R : C ≤ κ_i}, and relabel a copy of τ* to start at (ρ_i, κ_i).
 /// Sample i uses its own random stream, so the result is independent of thread count.
+/// The most augmented trajectories one call may add: 2^26 (about 1.6 GB of rows). More
+/// would not fit this kind of machine, and a request past it is a typo, not a plan.
+pub const MAX_SAMPLES: usize = 1 << 26;
+
+/// `n_samples` within [`MAX_SAMPLES`], as an error naming the option otherwise (an
+/// allocation that large aborts the process instead of failing).
+pub fn check_samples(n_samples: usize) -> Result<()> {
+    if n_samples > MAX_SAMPLES {
+        return Err(Error::InvalidOption {
+            name: "pf_samples",
+            reason: format!("{n_samples} is more than the limit of {MAX_SAMPLES}"),
+        });
+    }
+    Ok(())
+}
+
 pub fn augment_paper(
     returns: &[f32],
     costs: &[f32],
     n_samples: usize,
     seed: u64,
 ) -> Result<Vec<Augment>> {
+    check_samples(n_samples)?;
     let frontier = Frontier::new(returns, costs)?;
     let (c_min, c_max) = frontier.cost_range();
     let r_max = returns

@@ -38,8 +38,31 @@ pub fn check_k(k: usize) -> Result<()> {
             name: "K (context_len)",
             reason: "must be >= 1".into(),
         })
+    } else if k > MAX_K {
+        Err(Error::InvalidOption {
+            name: "K (context_len)",
+            reason: format!("{k} is more than the limit of {MAX_K} steps"),
+        })
     } else {
         Ok(())
+    }
+}
+
+/// The longest window: 2^20 steps, far beyond any episode (DSRL's are at most 1000), and
+/// small enough that `B × K` sizes stay allocatable errors, not aborts.
+pub const MAX_K: usize = 1 << 20;
+
+/// The most elements one windows output may hold (2^30 float32, 4 GiB).
+pub const MAX_WINDOW_ELEMENTS: usize = 1 << 30;
+
+/// `B × K` within [`MAX_WINDOW_ELEMENTS`], as an error naming both otherwise.
+pub fn check_batch(b: usize, k: usize) -> Result<()> {
+    match b.checked_mul(k) {
+        Some(n) if n <= MAX_WINDOW_ELEMENTS => Ok(()),
+        _ => Err(Error::InvalidOption {
+            name: "batch size x K",
+            reason: format!("{b} x {k} is more than the limit of {MAX_WINDOW_ELEMENTS}"),
+        }),
     }
 }
 
@@ -55,6 +78,7 @@ pub fn consistent_windows(
     k: usize,
 ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
     check_k(k)?;
+    check_batch(starts.len(), k)?;
     let n = rewards.len();
     for (name, len) in [
         ("costs", costs.len()),

@@ -236,3 +236,41 @@ fn label_all_checks_critic_rows_that_no_trajectory_selects() {
         }
     );
 }
+
+#[test]
+fn oversized_requests_are_errors_before_any_allocation() {
+    use cqdt_relabel::pareto::MAX_SAMPLES;
+    use cqdt_relabel::windows::{MAX_K, MAX_WINDOW_ELEMENTS};
+    let one = [1.0f32];
+    let (offsets, start) = ([0i64, 1], [0i64]);
+    for k in [MAX_K + 1, usize::MAX] {
+        let err = consistent_windows(&one, &one, &one, &one, &offsets, &start, k).unwrap_err();
+        assert!(matches!(
+            err,
+            Error::InvalidOption {
+                name: "K (context_len)",
+                ..
+            }
+        ));
+    }
+    assert!(consistent_windows(&one, &one, &one, &one, &offsets, &start, MAX_K).is_ok());
+    let starts = vec![0i64; MAX_WINDOW_ELEMENTS / MAX_K + 1];
+    let err = consistent_windows(&one, &one, &one, &one, &offsets, &starts, MAX_K).unwrap_err();
+    assert!(matches!(
+        err,
+        Error::InvalidOption {
+            name: "batch size x K",
+            ..
+        }
+    ));
+    for n in [MAX_SAMPLES + 1, usize::MAX] {
+        let err = augment_paper(&[1.0, 2.0], &[0.0, 1.0], n, 0).unwrap_err();
+        assert!(matches!(
+            err,
+            Error::InvalidOption {
+                name: "pf_samples",
+                ..
+            }
+        ));
+    }
+}

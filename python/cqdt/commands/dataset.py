@@ -82,6 +82,10 @@ def _transform(args: argparse.Namespace) -> int:
     from cqdt.data.stats import plot_reward_cost
     from cqdt.data.trajectories import drop_trajectories, offsets_of, trajectory_returns
 
+    if Path(args.input).resolve() == Path(args.output).resolve():
+        from cqdt.errors import ConfigError
+
+        raise ConfigError(f"{args.output} is the input file; write the variant to another path")
     data = load_dsrl(args.input)
     rewards, costs = trajectory_returns(data)
     removed = None

@@ -2,8 +2,8 @@
 //! borrowed arrays, and the parallel gather into caller-owned NumPy buffers.
 
 use numpy::{
-    IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyReadwriteArrayDyn,
-    PyUntypedArrayMethods,
+    IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadwriteArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -80,9 +80,16 @@ fn out_array<'py, T: numpy::Element>(
     let item = out
         .get_item(key)?
         .ok_or_else(|| PyValueError::new_err(format!("out: missing buffer {key:?}")))?;
-    let arr: PyReadwriteArrayDyn<'py, T> = item
-        .extract()
-        .map_err(|_| PyValueError::new_err(format!("out[{key:?}]: wrong dtype or not writable")))?;
+    let array = item
+        .cast_into::<PyArrayDyn<T>>()
+        .map_err(|_| PyValueError::new_err(format!("out[{key:?}]: wrong dtype")))?;
+    // A read-only array, or one that another buffer of `out` already borrows (the same
+    // array under two keys), is an error here, not the panic of numpy's `extract`.
+    let arr = array.try_readwrite().map_err(|e| {
+        PyValueError::new_err(format!(
+            "out[{key:?}]: not writable, or shared with another buffer ({e})"
+        ))
+    })?;
     if arr.shape() != shape || !arr.is_c_contiguous() {
         return Err(PyValueError::new_err(format!(
             "out[{key:?}]: expected a C-contiguous array of shape {shape:?}, got {:?}",
