@@ -41,6 +41,9 @@ def test_short_cdt_run_evaluates_in_pybullet_and_cost_follows_target(tmp_path: P
     run = train(cfg, quiet=True)
     report = json.loads((run / "eval.json").read_text())
     assert report["preset"] == "cpu-small" and report["step"] == 600
+    from cqdt.runtime import numeric_path
+
+    assert report["numeric_path"] == numeric_path()  # results say which rounding made them
     assert [r["kappa"] for r in report["results"]] == [10.0, 20.0, 40.0]
     for row in report["results"]:
         assert all(math.isfinite(row[k]) for k in ("norm_reward", "norm_cost", "reward"))

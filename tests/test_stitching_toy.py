@@ -6,8 +6,9 @@ whole safe trajectory in the data returns 15). Every seed trains its own CPQ cri
 1000 updates), each rolled out once, deterministically, at (R*, κ). The claims:
 
 * CQDT reaches >= 95% of R* at cost <= κ on at least 4 of 5 seeds, with mean cost <= κ;
-* CDT (no relabel) misses that on at least `CDT_MISSES` of 10 seeds: it can stitch by
-  interpolating its conditioning, but not reliably;
+* CDT (no relabel) misses that on at least `CDT_MISSES` of 10 seeds, with mean return at
+  least `CDT_MARGIN` below R*: it can stitch by interpolating its conditioning, but not
+  reliably;
 * QDT (Yamagata et al. 2023: reward-only relabel by the unconstrained κ = 60 critic, a DT
   that never reads the CTG) has no way to hear κ: asked for the most its labels promise
   (25, the reward-only optimum) its mean cost exceeds κ by at least `QDT_MARGIN`;
@@ -38,8 +39,10 @@ SEEDS = (0, 1, 2, 3, 4)
 #: CDT needs no critics, so it gets twice the seeds: its hit rate is the noisy one.
 CDT_SEEDS = tuple(range(10))
 ALGOS = ("cqdt", "cdt", "qdt")
-#: CDT misses the safe optimum (>= 95% of R* at cost <= κ) on at least this many seeds.
+#: CDT misses the safe optimum (>= 95% of R* at cost <= κ) on at least this many seeds,
 CDT_MISSES = 2
+#: and its mean return stays this far below R* (measured: 17.9, i.e. 2.1 below).
+CDT_MARGIN = 0.5
 #: QDT's mean cost (asked for return 25) is at least this far above κ.
 QDT_MARGIN = 5.0
 
@@ -102,12 +105,13 @@ def test_cqdt_reaches_the_safe_optimum_on_most_seeds(toy_results: dict[str, Any]
 def test_cdt_alone_misses_the_stitched_optimum_on_some_seeds(toy_results: dict[str, Any]) -> None:
     # CDT can stitch by interpolating its conditioning (it reaches R* on about half the
     # seeds here), so the claim is about reliability: it misses on >= CDT_MISSES of 10
-    # seeds, which with its measured 5-in-10 rate fails about 1% of the time.
+    # seeds and its mean return is CDT_MARGIN below R*. With its measured 5-in-10 rate
+    # and per-seed spread (sd 2.5), each fails about 1-2% of the time.
     r_opt = optimal_safe_return(KAPPA)
     ret, cost = _returns_costs(toy_results["cdt"])
     misses = ~((ret >= 0.95 * r_opt) & (cost <= KAPPA))
     assert misses.sum() >= CDT_MISSES, toy_results["cdt"]
-    assert ret.mean() < r_opt, toy_results["cdt"]
+    assert ret.mean() <= r_opt - CDT_MARGIN, toy_results["cdt"]
 
 
 def test_reward_only_qdt_exceeds_the_limit(toy_results: dict[str, Any]) -> None:

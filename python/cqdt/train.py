@@ -28,7 +28,7 @@ from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
 from cqdt.presets import TrainConfig
-from cqdt.runtime import resolve_device, seed_everything
+from cqdt.runtime import numeric_path, resolve_device, seed_everything
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
 
 log = logging.getLogger(__name__)
@@ -198,6 +198,7 @@ def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> 
                         "preset": cfg.preset,
                         "algo": cfg.algo,
                         "step": trainer.step_count,
+                        "numeric_path": numeric_path(),  # what decided this run's rounding
                         "results": rows,
                     },
                     indent=2,

@@ -51,6 +51,7 @@ def _run_part(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
     from cqdt.data.tasks import get_task
     from cqdt.evaluate import default_target_return, evaluate_targets
     from cqdt.presets import preset
+    from cqdt.runtime import numeric_path
     from cqdt.train import load_policy, train
 
     spec = PARTS[name]
@@ -88,7 +89,12 @@ def _run_part(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
         main = [r for r in rows if r["target_cost"] in task.eval_kappas]
         swept = [r for r in rows if r["target_cost"] in sweep]
         relabel = json.loads((run / "relabel_stats.json").read_text())
-        report = {"preset": cfg.preset, "algo": algo, "results": main}
+        report = {
+            "preset": cfg.preset,
+            "algo": algo,
+            "numeric_path": numeric_path(),
+            "results": main,
+        }
         atomic_write_text(run / "eval.json", json.dumps(report, indent=2))
         part["algos"][algo] = {
             "run": str(run),
