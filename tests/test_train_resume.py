@@ -92,6 +92,31 @@ def test_resume_with_a_different_config_is_refused(tmp_path: Path) -> None:
     train(preset("toy", out=str(tmp_path), **{**opts, "keep_freed_memory": False}), quiet=True)
 
 
+def test_a_failed_start_does_not_claim_the_folder(tmp_path: Path) -> None:
+    opts = {**OPTIONS, "update_steps": 2, "log_every": 1}
+    missing = str(tmp_path / "no_such_file.hdf5")
+    with pytest.raises(cqdt.CQDTError):
+        train(preset("toy", out=str(tmp_path / "run"), dataset=missing, **opts), quiet=True)
+    assert not (tmp_path / "run" / "config.json").exists()
+    # The corrected command runs in the same folder (it used to be a "different config").
+    train(preset("toy", out=str(tmp_path / "run"), **opts), quiet=True, final_eval=False)
+
+
+def test_loading_an_unfinished_run_warns(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    import json
+
+    opts = {**OPTIONS, "update_steps": 2, "log_every": 1}
+    run = train(preset("toy", out=str(tmp_path), **opts), quiet=True, final_eval=False)
+    with caplog.at_level("WARNING", logger="cqdt.train"):
+        load_policy(run)
+    assert "unfinished" not in caplog.text
+    cfg = json.loads((run / "config.json").read_text())  # as if killed after 2 of 5 updates
+    (run / "config.json").write_text(json.dumps({**cfg, "update_steps": 5}))
+    with caplog.at_level("WARNING", logger="cqdt.train"):
+        load_policy(run)
+    assert "unfinished: its policy has 2 of 5 updates" in caplog.text
+
+
 def test_corrupt_checkpoint_is_a_checkpoint_error(tmp_path: Path) -> None:
     bad = tmp_path / CHECKPOINT
     bad.write_bytes(b"not a checkpoint")

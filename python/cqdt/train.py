@@ -139,12 +139,14 @@ def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> 
     out.mkdir(parents=True, exist_ok=True)
     if (out / CONFIG).exists():
         _check_same_config(cfg, out)
-    save_config(cfg, out / CONFIG)
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     device = resolve_device(cfg.device)
     seed_everything(cfg.seed)
     data = prepare(cfg, out, quiet=quiet)
+    # Only a run that really started claims its folder: a start that failed on bad input
+    # must not make the corrected retry look like a "different config".
+    save_config(cfg, out / CONFIG)
     atomic_write_text(out / "relabel_stats.json", json.dumps(data.stats, indent=2, default=str))
     seed_everything(cfg.seed)  # the model init must not depend on what the critics consumed
     model = build_model(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)
@@ -217,4 +219,13 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[CDT, TrainCon
         raise CheckpointError(f"{run / CHECKPOINT}: no model_kwargs; not a cqdt train run")
     model = CDT(**kwargs)
     model.load_state_dict(payload["trainer"]["model"])
+    done = int(payload["trainer"].get("step", cfg.update_steps))
+    if done < cfg.update_steps:  # a killed run: its checkpoint is a partial policy
+        log.warning(
+            "%s is unfinished: its policy has %d of %d updates (rerun its train command "
+            "to finish it)",
+            run,
+            done,
+            cfg.update_steps,
+        )
     return model.to(resolve_device(device)).eval(), cfg
