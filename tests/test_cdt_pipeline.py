@@ -60,6 +60,21 @@ def test_train_refuses_non_finite_or_negative_settings(
     assert not (tmp_path / "run").exists()  # refused before anything was written
 
 
+def test_length_checks_come_before_the_critics(tmp_path: Path) -> None:
+    from cqdt.data.dsrl import save_dsrl
+    from cqdt.data.toy import generate_toy_dataset
+
+    with pytest.raises(ConfigError, match="seq_len 6 is longer than Toy's episodes"):
+        prepare(preset("toy", task="toy", algo="cqdt", seq_len=6), tmp_path / "a")
+    data = generate_toy_dataset()
+    data["timeouts"][:-1] = False  # one 1500-step trajectory in a 5-step task
+    save_dsrl(tmp_path / "long.hdf5", data)
+    cfg = preset("toy", task="toy", algo="cqdt", dataset=str(tmp_path / "long.hdf5"))
+    with pytest.raises(ConfigError, match="a trajectory has 1500 steps"):
+        prepare(cfg, tmp_path / "b")
+    assert not (tmp_path / "a" / "critics").exists() and not (tmp_path / "b" / "critics").exists()
+
+
 def test_paper_preset_is_table5() -> None:
     cfg = preset("paper")
     assert (cfg.embedding_dim, cfg.num_layers, cfg.num_heads, cfg.seq_len) == (128, 3, 8, 10)

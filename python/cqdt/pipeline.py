@@ -158,6 +158,19 @@ def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData
     if cfg.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
     task, dataset = load_dataset(cfg)
+    # Cheap checks first: a trajectory or a context longer than the task's episode would
+    # overflow the timestep table, and must fail before minutes of critic training.
+    lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))
+    if lengths.max() > task.episode_len:
+        raise ConfigError(
+            f"{task.name}: a trajectory has {lengths.max()} steps, more than the task's "
+            f"episode_len {task.episode_len} (the timestep table would overflow)"
+        )
+    if cfg.seq_len > task.episode_len:
+        raise ConfigError(
+            f"TrainConfig.seq_len {cfg.seq_len} is longer than {task.name}'s episodes "
+            f"({task.episode_len} steps)"
+        )
     mode: Mode = "separate" if cfg.separate else RELABEL_MODE[cfg.algo]
     method: PFMethod = "none"
     if cfg.pf:
@@ -176,12 +189,6 @@ def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData
         keep_unchanged=cfg.keep_unchanged,
         seed=cfg.seed,
     )
-    lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))
-    if lengths.max() > task.episode_len:
-        raise ConfigError(
-            f"{task.name}: a trajectory has {lengths.max()} steps, more than the task's "
-            f"episode_len {task.episode_len} (the timestep table would overflow)"
-        )
     stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}
     log.info("relabel %s/%s: %s", mode, method, stats)
     return TrainingData(task, dataset, relabeled, critics_dir, stats)
