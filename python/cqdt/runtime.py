@@ -90,20 +90,17 @@ def numeric_path() -> dict[str, object]:
     """What decides this process's rounding, for benchmark and result records."""
     import torch
 
+    from cqdt import _relabel
+
+    flags = cpu_flags()
     return {
         "kernels_mode": kernels_mode(),
         "rust_kernels": kernel_path(),
         "bf16_autocast": cpu_supports_bf16(),
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", ""),
-        "avx512": all(f in cpu_flags() for f in _avx512_features()),
+        "avx512": all(f in flags for f in _relabel.avx512_features()),
     }
-
-
-def _avx512_features() -> list[str]:
-    from cqdt import _relabel
-
-    return _relabel.avx512_features()
 
 
 def default_num_threads() -> int:

@@ -69,9 +69,6 @@ pub struct Augment {
     pub target_cost: f64,
 }
 
-/// Algorithm 4 (paper): for i = 1..N draw κ_i ~ U(c_min, c_max), ρ_i ~ U(PF(κ_i), r_max),
-/// take τ* = argmax{R : C ≤ κ_i}, and relabel a copy of τ* to start at (ρ_i, κ_i).
-/// Sample i uses its own random stream, so the result is independent of thread count.
 /// The most augmented trajectories one call may add: 2^26 (about 1.6 GB of rows). More
 /// would not fit this kind of machine, and a request past it is a typo, not a plan.
 pub const MAX_SAMPLES: usize = 1 << 26;
@@ -88,6 +85,9 @@ pub fn check_samples(n_samples: usize) -> Result<()> {
     Ok(())
 }
 
+/// Algorithm 4 (paper): for i = 1..N draw κ_i ~ U(c_min, c_max), ρ_i ~ U(PF(κ_i), r_max),
+/// take τ* = argmax{R : C ≤ κ_i}, and relabel a copy of τ* to start at (ρ_i, κ_i).
+/// Sample i uses its own random stream, so the result is independent of thread count.
 pub fn augment_paper(
     returns: &[f32],
     costs: &[f32],

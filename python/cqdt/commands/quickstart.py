@@ -16,10 +16,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cqdt.experiments.toy import TOY_STEPS
 from cqdt.io import atomic_write_text
 
 PARTS: dict[str, dict[str, Any]] = {
-    "toy": {"task": "toy", "preset": "toy", "overrides": {"update_steps": 1000}},
+    "toy": {"task": "toy", "preset": "toy", "overrides": {"update_steps": TOY_STEPS}},
     "carcircle": {
         "task": "CarCircle",
         "preset": "cpu-small",

@@ -4,8 +4,9 @@ One run = one algorithm (CQDT, CDT or QDT) and one seed at preset `toy`, rolled 
 deterministically, at (R*, κ) = (20, 10). Besides the (return, cost) it records what a
 failure needs to be traced to a step of the pipeline: the path taken, the critics' values
 at the start of the optimal path, κ selection, what the relabel changed, and the labels
-that the training data holds for the optimal path's first edge. The test suite, the
-quickstart and `benchmarks/toy_stitching.py` all run the same function.
+that the training data holds for the optimal path's second edge. The stitching test and
+`benchmarks/toy_stitching.py` run the same function; the quickstart's toy part uses the
+same budget (`TOY_STEPS`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from cqdt.data.toy import (
     KAPPA,
+    SHORTCUT_EDGE,
     START,
     generate_toy_dataset,
     make_toy_env,
@@ -163,7 +165,7 @@ def stitched_labels(run: Path, cfg: Any) -> dict[str, Any]:
     rel = prepare(cfg, run, quiet=True).relabeled
     opt = optimal_safe_path(KAPPA)
     b1, c2 = opt.nodes[1], opt.nodes[2]
-    want_r, want_c = opt.ret - 4.0, opt.cost - 2.0  # after the first shortcut edge (4, 2)
+    want_r, want_c = opt.ret - SHORTCUT_EDGE[0], opt.cost - SHORTCUT_EDGE[1]  # after S → b1
     close = total = 0
     for j in np.flatnonzero(rel.kind == KIND_RELABELED):
         start = int(rel.offsets[rel.source[j]])
