@@ -14,7 +14,7 @@ if [ ! -x "$VENV/bin/python" ]; then
     python3 -m venv "$VENV"
 fi
 "$VENV/bin/python" -m pip install --quiet --upgrade pip
-"$VENV/bin/python" -m pip install --quiet -e ".[dev]"
+"$VENV/bin/python" -m pip install --quiet -e ".[dev,ray]"
 # DSRL's own reader, only to check in the tests that our files load in it. Its declared
 # dependencies (safety-gymnasium, pygame 2.1) do not install on Python 3.11, and it needs
 # none of them for bullet tasks, so it goes in without them.

@@ -27,6 +27,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "critics": ("cqdt.commands.critics", "train CPQ critics for a list of cost limits"),
     "train": ("cqdt.commands.train", "train CDT / CQDT / QDT on a dataset"),
     "evaluate": ("cqdt.commands.evaluate", "evaluate a trained policy in its environment"),
+    "sweep": ("cqdt.commands.sweep", "run a grid of training runs (Ray Tune or in sequence)"),
+    "report": ("cqdt.commands.report", "tables and plots of a sweep, from its eval.json files"),
 }
 
 ENVIRONMENT = """environment:

@@ -43,7 +43,7 @@ def result_fields(cls: type[Any], values: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in values.items() if k not in skip}
 
 
-def _unwrap_optional(tp: Any) -> tuple[Any, bool]:
+def unwrap_optional(tp: Any) -> tuple[Any, bool]:
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
@@ -56,7 +56,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> 
     """Add one `--field-name` option per field of the dataclass `cls`."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        tp, optional = _unwrap_optional(hints[f.name])
+        tp, optional = unwrap_optional(hints[f.name])
         flag = "--" + f.name.replace("_", "-")
         default = (
             f.default
@@ -101,7 +101,7 @@ def from_namespace(cls: type[T], ns: argparse.Namespace, base: T | None = None) 
     given = {k: v for k, v in vars(ns).items() if k in names and v is not None}
     hints = typing.get_type_hints(cls)
     for k, v in given.items():
-        if typing.get_origin(_unwrap_optional(hints[k])[0]) is tuple:
+        if typing.get_origin(unwrap_optional(hints[k])[0]) is tuple:
             given[k] = tuple(v)
     start = base if base is not None else cls()
     return dataclasses.replace(start, **given)  # type: ignore[type-var]
@@ -119,13 +119,18 @@ def save_config(cfg: Any, path: str | Path) -> None:
 
 def load_config(cls: type[T], path: str | Path) -> T:
     """Read a config written by `save_config`; unknown keys are an error, missing keep defaults."""
-    data = json.loads(Path(path).read_text())
+    return from_dict(cls, json.loads(Path(path).read_text()), where=str(path))
+
+
+def from_dict(cls: type[T], values: dict[str, Any], where: str = "config") -> T:
+    """`cls` from a `to_dict` result (lists back to tuples); unknown keys are an error."""
+    data = dict(values)
     names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = set(data) - names
     if unknown:
-        raise ConfigError(f"{path}: unknown config keys {sorted(unknown)} for {cls.__name__}")
+        raise ConfigError(f"{where}: unknown config keys {sorted(unknown)} for {cls.__name__}")
     hints = typing.get_type_hints(cls)
     for k, v in list(data.items()):
-        if isinstance(v, list) and typing.get_origin(_unwrap_optional(hints[k])[0]) is tuple:
+        if isinstance(v, list) and typing.get_origin(unwrap_optional(hints[k])[0]) is tuple:
             data[k] = tuple(v)
     return cls(**data)

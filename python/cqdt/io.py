@@ -45,3 +45,37 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write `data` to `path` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
+
+
+LOCK_FILE = ".cqdt.lock"
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path) -> Iterator[Path]:
+    """Hold an advisory lock (fcntl) on an output folder while a run writes into it.
+
+    A second writer is refused at once with a ConfigError naming the holder's PID, instead
+    of two runs interleaving their checkpoints and metrics. The lock dies with its process
+    (kill -9 included), so a stale lock never blocks a resume.
+    """
+    import fcntl
+
+    from cqdt.errors import ConfigError
+
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise ConfigError(
+                f"{path} is in use by another cqdt process (PID {holder}); wait for it to "
+                "finish or write to another folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        os.close(fd)  # closing the descriptor releases the lock

@@ -71,7 +71,7 @@ def load_dataset(cfg: TrainConfig) -> tuple[TaskSpec, dict[str, np.ndarray]]:
 
 
 def cpq_config(name: str) -> Any:
-    """CPQ preset by name: the critics' own presets plus `toy` and `quickstart` (smaller)."""
+    """CPQ preset by name: the critics' own presets plus `toy`, `quickstart` and `smoke`."""
     from cqdt.critics import CPQConfig
 
     if name == "toy":  # 5-step horizon, 15-dim one-hot states: a few thousand updates suffice
@@ -95,6 +95,18 @@ def cpq_config(name: str) -> Any:
             checkpoint_every=500,
             log_every=500,
         )
+    if name == "smoke":  # a few hundred updates: exercises the pipeline, learns little
+        return dataclasses.replace(
+            CPQConfig.preset("cpu-small"),
+            actor_hidden=(32, 32),
+            critic_hidden=(32, 32),
+            vae_hidden=32,
+            batch_size=128,
+            update_steps=200,
+            vae_steps=50,
+            checkpoint_every=100,
+            log_every=100,
+        )
     if name == "quickstart":  # CarCircle on 2 cores within the quickstart's budget
         return dataclasses.replace(
             CPQConfig.preset("cpu-small"),
@@ -104,31 +116,58 @@ def cpq_config(name: str) -> Any:
             checkpoint_every=500,
             log_every=500,
         )
+    if name not in ("paper", "cpu-small"):
+        raise ConfigError(
+            f"unknown CPQ preset {name!r}; choose from paper, cpu-small, toy, quickstart, smoke"
+        )
     return CPQConfig.preset(name)
+
+
+def critic_kappas(cfg: TrainConfig, task: TaskSpec) -> tuple[float, ...]:
+    """The cost limits of a run's critic bank: `cfg.kappas`, else the task's Table 4 list."""
+    return tuple(cfg.kappas) or task.cpq_kappas
+
+
+def train_critics(
+    cfg: TrainConfig,
+    task: TaskSpec,
+    dataset: dict[str, np.ndarray],
+    run_dir: Path,
+    *,
+    seed: int,
+    quiet: bool = False,
+) -> Path:
+    """Train (or resume, or find finished) the CPQ bank a run of `cfg` relabels with.
+
+    What it depends on: the dataset, `critic_kappas`, the CPQ preset, the episode length,
+    the seed and the device; a sweep shares one bank among the runs that agree on those.
+    """
+    from cqdt.critics import train_cpq
+
+    return Path(
+        train_cpq(
+            dataset,
+            critic_kappas(cfg, task),
+            cpq_config(cfg.cpq_preset),
+            run_dir,
+            episode_len=task.episode_len,
+            seed=seed,
+            device=cfg.device,
+            quiet=quiet,
+        )
+    )
 
 
 def critic_values(
     cfg: TrainConfig, task: TaskSpec, dataset: dict[str, np.ndarray], out: Path, quiet: bool
 ) -> tuple[np.ndarray, np.ndarray, Path]:
     """Train (or reuse) the CPQ critic bank and evaluate Q_r, Q_c [m, N] on the dataset."""
-    from cqdt.critics import CriticBank, train_cpq
+    from cqdt.critics import CriticBank
 
-    kappas = tuple(cfg.kappas) or task.cpq_kappas
     if cfg.critics_dir:
         run_dir = Path(cfg.critics_dir)
     else:
-        run_dir = Path(
-            train_cpq(
-                dataset,
-                kappas,
-                cpq_config(cfg.cpq_preset),
-                out / "critics",
-                episode_len=task.episode_len,
-                seed=cfg.seed,
-                device=cfg.device,
-                quiet=quiet,
-            )
-        )
+        run_dir = train_critics(cfg, task, dataset, out / "critics", seed=cfg.seed, quiet=quiet)
     bank = CriticBank.load(run_dir)
     q_r, q_c = bank.evaluate(dataset, units=cfg.critic_units)
     if cfg.algo == "qdt":  # QDT's one reward critic: the least constrained of the bank

@@ -15,7 +15,7 @@ from cqdt.io import atomic_path
 from cqdt.metrics import read_metrics
 
 
-def _save(fig: Figure, path: str | Path) -> Path:
+def save_figure(fig: Figure, path: str | Path) -> Path:
     final = Path(path)
     with atomic_path(final) as tmp:
         fig.savefig(tmp, format="png", dpi=120, bbox_inches="tight")
@@ -41,7 +41,7 @@ def plot_learning_curves(
         ax.set_xlabel("update")
         ax.grid(alpha=0.3)
     axes[0][0].legend()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_target_sweep(
@@ -77,4 +77,4 @@ def plot_target_sweep(
     ax_c.legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)

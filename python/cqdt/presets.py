@@ -76,6 +76,19 @@ class TrainConfig:
     eval_episodes: int = field(10, "episodes per target during training")
     eval_envs: int = field(10, "envs rolled out together (one model call serves all)")
     target_return: float | None = field(None, "evaluation target return; None: the task's")
+    eval_kappas: tuple[float, ...] = field(
+        (), "evaluation cost limits, each also the target cost; empty: the task's (10 20 40)"
+    )
+    eval_targets: Literal["kappas", "zeroshot", "robust"] = field(
+        "kappas",
+        "kappas: (R*, κ) per eval limit; zeroshot / robust: Table 7's (return, cost) pairs"
+        " of the task, cost normalized by the target cost",
+    )
+    labels: tuple[str, ...] = field(
+        (),
+        "key=value labels copied into eval.json (a sweep's axes); never change results",
+        speed_only=True,
+    )
     checkpoint_every: int = field(1000, "updates between checkpoints")
     log_every: int = field(100, "updates between metric rows")
     compile: bool = field(False, "torch.compile the training step")

@@ -21,9 +21,10 @@ from tqdm.auto import tqdm
 
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
 from cqdt.config import load_config, result_fields, save_config, to_dict
+from cqdt.data.tasks import TaskSpec
 from cqdt.errors import CheckpointError, ConfigError
 from cqdt.evaluate import default_target_return, evaluate_targets
-from cqdt.io import atomic_write_text
+from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
@@ -64,6 +65,20 @@ def validate(cfg: TrainConfig) -> None:
             raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {value}")
     if cfg.target_return is not None and not math.isfinite(cfg.target_return):
         raise ConfigError(f"TrainConfig.target_return must be finite, got {cfg.target_return}")
+    if not all(math.isfinite(k) and k >= 0 for k in cfg.eval_kappas):
+        raise ConfigError(f"TrainConfig.eval_kappas must be finite and >= 0, got {cfg.eval_kappas}")
+    parse_labels(cfg.labels)
+
+
+def parse_labels(labels: tuple[str, ...]) -> dict[str, str]:
+    """`("variant=sparse", ...)` as a dict; a label without `=` is a ConfigError."""
+    out = {}
+    for label in labels:
+        key, sep, value = label.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"TrainConfig.labels: {label!r} is not key=value")
+        out[key] = value
+    return out
 
 
 def _check_same_config(cfg: TrainConfig, out: Path) -> None:
@@ -98,12 +113,19 @@ def _model_kwargs(model: CDT, cfg: TrainConfig) -> dict[str, Any]:
     }
 
 
-def evaluation_targets(cfg: TrainConfig, data: TrainingData) -> list[tuple[float, float]]:
-    """(R*, κ) for each of the task's evaluation limits."""
-    r_star = (
-        cfg.target_return if cfg.target_return is not None else default_target_return(data.task)
-    )
-    return [(float(r_star), float(k)) for k in data.task.eval_kappas]
+def evaluation_targets(cfg: TrainConfig, task: TaskSpec) -> list[tuple[float, float]]:
+    """(R*, C*) of every evaluation; each cost is normalized by its own target C*.
+
+    `kappas` (the default) pairs the run's R* with each evaluation limit κ (C* = κ, the
+    paper's Table 1 protocol); `zeroshot` / `robust` are Table 7's target pairs.
+    """
+    if cfg.eval_targets != "kappas":
+        pairs = task.zeroshot_targets if cfg.eval_targets == "zeroshot" else task.robust_targets
+        if not pairs:
+            raise ConfigError(f"{task.name} has no {cfg.eval_targets} targets (Table 7)")
+        return [(float(r), float(c)) for r, c in pairs]
+    r_star = cfg.target_return if cfg.target_return is not None else default_target_return(task)
+    return [(float(r_star), float(k)) for k in (cfg.eval_kappas or task.eval_kappas)]
 
 
 def run_eval(
@@ -113,7 +135,7 @@ def run_eval(
     return evaluate_targets(
         model,
         data.task,
-        evaluation_targets(cfg, data),
+        evaluation_targets(cfg, data.task),
         episodes=episodes,
         seed=cfg.seed + 10_000,
         num_envs=cfg.eval_envs,
@@ -123,8 +145,11 @@ def run_eval(
 
 def _eval_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     out = {}
+    unique_kappas = len({row["kappa"] for row in rows}) == len(rows)
     for row in rows:
         tag = f"k{row['kappa']:g}"
+        if not unique_kappas:  # a robustness sweep: one cost, many returns
+            tag = f"r{row['target_return']:g}_{tag}"
         for key in ("reward", "cost", "norm_reward", "norm_cost"):
             out[f"eval/{key}_{tag}"] = row[key]
     out["eval/norm_reward"] = float(np.mean([r["norm_reward"] for r in rows]))
@@ -133,10 +158,16 @@ def _eval_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
 
 
 def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> Path:
-    """Run (or resume) training described by `cfg`; returns the run folder."""
+    """Run (or resume) training described by `cfg`; returns the run folder.
+
+    The folder is locked while the run writes to it: a second `train` into it is refused.
+    """
     validate(cfg)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    with folder_lock(cfg.out) as out:
+        return _train(cfg, out, quiet=quiet, final_eval=final_eval)
+
+
+def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
     if (out / CONFIG).exists():
         _check_same_config(cfg, out)
     if cfg.num_threads > 0:
@@ -197,8 +228,13 @@ def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> 
                 out / "eval.json",
                 json.dumps(
                     {
+                        "task": data.task.name,
+                        "dataset": cfg.dataset,
                         "preset": cfg.preset,
                         "algo": cfg.algo,
+                        "seed": cfg.seed,
+                        "eval_targets": cfg.eval_targets,
+                        "labels": parse_labels(cfg.labels),
                         "step": trainer.step_count,
                         "numeric_path": numeric_path(),  # what decided this run's rounding
                         "results": rows,

@@ -80,31 +80,22 @@ def _transform(args: argparse.Namespace) -> int:
     from cqdt.data import transforms
     from cqdt.data.dsrl import load_dsrl, read_attrs, save_dsrl
     from cqdt.data.stats import plot_reward_cost
-    from cqdt.data.trajectories import drop_trajectories, offsets_of, trajectory_returns
+    from cqdt.data.trajectories import offsets_of, trajectory_returns
 
     if Path(args.input).resolve() == Path(args.output).resolve():
         from cqdt.errors import ConfigError
 
         raise ConfigError(f"{args.output} is the input file; write the variant to another path")
-    data = load_dsrl(args.input)
-    rewards, costs = trajectory_returns(data)
-    removed = None
     if args.reward_stitch is not None:
-        removed = transforms.reward_stitch_indices(
-            rewards, costs, args.reward_stitch, kappa=args.kappa
-        )
-        note = f"reward_stitch={args.reward_stitch} kappa={args.kappa}"
+        variant = transforms.Variant("reward-stitch", args.reward_stitch, args.kappa)
     elif args.cost_stitch is not None:
-        removed = transforms.cost_stitch_indices(rewards, costs, args.cost_stitch)
-        note = f"cost_stitch={args.cost_stitch}"
+        variant = transforms.Variant("cost-stitch", args.cost_stitch)
     else:
-        note = f"sparse_reward block={args.block}"
-    out = (
-        transforms.sparse_reward(data, args.block)
-        if removed is None
-        else drop_trajectories(data, removed)
-    )
+        variant = transforms.Variant("sparse", float(args.block))
+    data = load_dsrl(args.input)
+    out, removed, note = variant.apply(data)
     if args.plot and removed is not None:
+        rewards, costs = trajectory_returns(data)
         kappas = [args.kappa] if args.kappa is not None else []
         plot_reward_cost(
             rewards,

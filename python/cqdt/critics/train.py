@@ -31,6 +31,7 @@ from cqdt.critics.cpq import Batch, CPQModel, CPQOptimizers, cpq_step, vae_step
 from cqdt.critics.transitions import TRANSITION_KEYS, check_arrays, fingerprint
 from cqdt.critics.vae import calibrate_threshold
 from cqdt.errors import CheckpointError, ConfigError
+from cqdt.io import folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.runtime import cpu_supports_bf16, keep_freed_memory, resolve_device, seed_everything
 
@@ -114,18 +115,20 @@ def train_cpq(
     """Train CPQ for every cost limit in `kappas` in one vectorised run; returns the run dir.
 
     `dataset` is a DSRL-layout dict; `episode_len` T sets the discounted threshold
-    κ(1−γ^T)/((1−γ)T). Load the result with `CriticBank.load(run_dir)`.
+    κ(1−γ^T)/((1−γ)T). Load the result with `CriticBank.load(run_dir)`. The folder is
+    locked while the run writes to it: a second writer is refused.
     """
-    return _train(
-        dataset,
-        kappas,
-        cfg,
-        out_dir,
-        episode_len=episode_len,
-        seed=seed,
-        device=device,
-        quiet=quiet,
-    )
+    with folder_lock(out_dir):
+        return _train(
+            dataset,
+            kappas,
+            cfg,
+            out_dir,
+            episode_len=episode_len,
+            seed=seed,
+            device=device,
+            quiet=quiet,
+        )
 
 
 def _train(

@@ -7,6 +7,7 @@ they can be tested and plotted on their own; the dataset functions apply them.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 
@@ -119,3 +120,79 @@ def sparse_reward(data: Mapping[str, np.ndarray], block: int = 10) -> Dataset:
     out: Dataset = {k: np.asarray(v).copy() for k, v in data.items()}
     out["rewards"] = sparse_rewards(out["rewards"], offsets_of(data), block)
     return out
+
+
+VARIANT_KINDS = ("original", "reward-stitch", "cost-stitch", "sparse")
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+    """One dataset variant of the paper, as a sweep names it: `original`,
+    `reward-stitch 0.3` (`kappa=K` limits it to trajectories with cost <= K), `cost-stitch 0.5`
+    or `sparse` (`sparse 10`: the block length)."""
+
+    kind: str = "original"
+    value: float | None = None
+    kappa: float | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> Variant:
+        """Read `"reward-stitch 0.3 kappa=90"`; a ConfigError names what is wrong."""
+        words = text.split()
+        if not words or words[0] not in VARIANT_KINDS:
+            raise ConfigError(f"dataset variant {text!r}: start with one of {VARIANT_KINDS}")
+        kind, rest = words[0], words[1:]
+        kappa = None
+        if rest and rest[-1].startswith("kappa="):
+            if kind != "reward-stitch":
+                raise ConfigError(f"dataset variant {text!r}: kappa= applies to reward-stitch")
+            kappa = _number(text, rest.pop()[len("kappa=") :])
+        if kind == "original":
+            if rest:
+                raise ConfigError(f"dataset variant {text!r}: 'original' takes no value")
+            return cls()
+        if kind == "sparse":
+            if len(rest) > 1:
+                raise ConfigError(f"dataset variant {text!r}: 'sparse [BLOCK]'")
+            block = _number(text, rest[0]) if rest else 10.0
+            if block != int(block) or block < 1:
+                raise ConfigError(f"dataset variant {text!r}: the block is an integer >= 1")
+            return cls(kind, block)
+        if len(rest) != 1:
+            raise ConfigError(f"dataset variant {text!r}: '{kind} FRACTION'")
+        return cls(kind, _check_fraction(_number(text, rest[0])), kappa)
+
+    @property
+    def slug(self) -> str:
+        """A file-name-safe name: `reward-stitch-0.3-k90`."""
+        parts = [self.kind] + [f"{v:g}" for v in (self.value,) if v is not None]
+        if self.kappa is not None:
+            parts.append(f"k{self.kappa:g}")
+        return "-".join(parts)
+
+    def apply(self, data: Mapping[str, np.ndarray]) -> tuple[Dataset, np.ndarray | None, str]:
+        """(the variant's dataset, the indices of removed trajectories or None, a note)."""
+        if self.kind == "original":
+            return {k: np.asarray(v) for k, v in data.items()}, None, "original"
+        if self.kind == "sparse":
+            block = 10 if self.value is None else int(self.value)
+            return sparse_reward(data, block), None, f"sparse_reward block={block}"
+        rewards, costs = trajectory_returns(data)
+        fraction = float(self.value or 0.0)
+        if self.kind == "reward-stitch":
+            removed = reward_stitch_indices(rewards, costs, fraction, kappa=self.kappa)
+            note = f"reward_stitch={fraction} kappa={self.kappa}"
+        else:
+            removed = cost_stitch_indices(rewards, costs, fraction)
+            note = f"cost_stitch={fraction}"
+        return drop_trajectories(data, removed), removed, note
+
+
+def _number(text: str, word: str) -> float:
+    try:
+        value = float(word)
+    except ValueError:
+        raise ConfigError(f"dataset variant {text!r}: {word!r} is not a number") from None
+    if not math.isfinite(value):
+        raise ConfigError(f"dataset variant {text!r}: {word!r} is not finite")
+    return value

@@ -1,0 +1,118 @@
+"""Grids of training runs (`cqdt sweep`) and the paper's tables from them (`cqdt report`).
+
+`run_sweep(spec, out)` checks the spec, writes the dataset variants, trains each distinct
+critic bank once, then every run, on Ray Tune or in sequence; rerunning it resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import shutil
+from pathlib import Path
+from typing import Any
+
+from cqdt.errors import ConfigError
+from cqdt.io import atomic_write_text, folder_lock
+from cqdt.sweep.jobs import STATUS, read_status
+from cqdt.sweep.plan import Plan, make_plan
+from cqdt.sweep.runners import init_ray, ray_available, run_phase
+from cqdt.sweep.spec import SweepSpec, load_spec
+
+__all__ = ["SweepSpec", "load_spec", "make_plan", "run_sweep"]
+
+log = logging.getLogger(__name__)
+
+
+def _runner(name: str) -> str:
+    if name == "auto":
+        return "ray" if ray_available() else "local"
+    if name == "ray" and not ray_available():
+        raise ConfigError("Ray is not installed: pip install -e '.[ray]' (or pass --runner local)")
+    if name not in ("ray", "local"):
+        raise ConfigError(f"unknown runner {name!r}; choose auto, ray or local")
+    return name
+
+
+def _parallel(runner: str, cpus_per_run: int) -> int:
+    if runner != "ray":
+        return 1
+    import ray
+
+    cpus = ray.cluster_resources().get("CPU", 1)  # type: ignore[no-untyped-call]
+    return max(1, int(cpus) // cpus_per_run)
+
+
+def _skip_orphans(plan: Plan) -> list[dict[str, Any]]:
+    """Runs whose critic bank failed are recorded failed without running."""
+    failed_banks = {
+        job["dir"] for job in plan.critics if read_status(job["dir"]).get("state") != "done"
+    }
+    skipped = []
+    for job in plan.runs:
+        if job["config"]["critics_dir"] in failed_banks:
+            status = {
+                "id": job["id"],
+                "kind": "train",
+                "state": "failed",
+                "errors": [f"its critic bank {job['config']['critics_dir']} failed"],
+            }
+            Path(job["dir"]).mkdir(parents=True, exist_ok=True)
+            atomic_write_text(Path(job["dir"]) / STATUS, json.dumps(status, indent=2) + "\n")
+            skipped.append(status)
+    return skipped
+
+
+def run_sweep(
+    spec_path: str | Path,
+    out: str | Path,
+    *,
+    runner: str = "auto",
+    address: str | None = None,
+    quiet: bool = False,
+) -> dict[str, Any]:
+    """Run (or resume) the sweep of `spec_path` into `out`; returns the summary.
+
+    The summary (also `out/summary.json`) counts the runs done and lists the failed ones
+    with their errors.
+    """
+    spec = load_spec(spec_path)
+    runner = _runner(runner)
+    folder = Path(out).resolve()
+    with folder_lock(folder):
+        shutil.copyfile(spec_path, folder / "spec.toml")
+        plan = make_plan(spec, folder)
+        if runner == "ray":
+            init_ray(address)
+        parallel = _parallel(runner, spec.cpus_per_run)
+        storage = folder / "ray"
+        run_phase(
+            "critics", plan.critics, runner=runner, parallel=parallel, storage=storage, quiet=quiet
+        )
+        skipped = _skip_orphans(plan) if plan.critics else []
+        skip = {s["id"] for s in skipped}
+        runs = [job for job in plan.runs if job["id"] not in skip]
+        run_phase("runs", runs, runner=runner, parallel=parallel, storage=storage, quiet=quiet)
+        summary = _summary(spec, plan, runner)
+        atomic_write_text(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _summary(spec: SweepSpec, plan: Plan, runner: str) -> dict[str, Any]:
+    from cqdt.sweep.jobs import is_done, read_status
+
+    failed = []
+    for job in plan.critics + plan.runs:
+        if not is_done(job):
+            status = read_status(job["dir"])
+            failed.append(
+                {"id": job["id"], "kind": job["kind"], "errors": status.get("errors", [])}
+            )
+    return {
+        "spec": spec.name,
+        "runner": runner,
+        "critics": len(plan.critics),
+        "runs": len(plan.runs),
+        "done": sum(is_done(job) for job in plan.runs),
+        "failed": failed,
+    }

@@ -1,0 +1,113 @@
+"""One job of a sweep, run where the runner puts it: the driver (local runner) or a Ray
+worker. A job never raises: it retries, then records its error in `<dir>/sweep.json` and
+returns a result saying it failed, so one bad run never stops the sweep.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from cqdt.io import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+STATUS = "sweep.json"
+
+
+def read_status(folder: str | Path) -> dict[str, Any]:
+    """The job's last recorded status ({} if it never finished an attempt)."""
+    path = Path(folder) / STATUS
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+        return data
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
+def is_done(job: dict[str, Any]) -> bool:
+    """True when the job's outputs are complete: a train run's eval.json at its last
+    update, a critic bank's finished status. Nothing else is trusted."""
+    folder = Path(job["dir"])
+    if job["kind"] == "train":
+        try:
+            result = json.loads((folder / "eval.json").read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return False
+        return bool(result.get("step") == job["config"]["update_steps"])
+    return read_status(folder).get("state") == "done"
+
+
+def use_cpus(cpus: int) -> int:
+    """Give torch (and the Rust pool) exactly the CPUs the job was granted, and check it.
+
+    Ray sets OMP_NUM_THREADS to a trial's CPU count (1 when fractional), and the CDT
+    kernels run on torch's OpenMP team, so a run must set its threads itself.
+    """
+    import torch
+
+    os.environ["CQDT_NUM_THREADS"] = str(cpus)
+    torch.set_num_threads(cpus)
+    got = torch.get_num_threads()
+    if got != cpus:
+        raise RuntimeError(f"torch runs {got} threads, the job was granted {cpus} CPUs")
+    return got
+
+
+def _attempt(job: dict[str, Any]) -> None:
+    from cqdt.config import from_dict
+    from cqdt.presets import TrainConfig
+
+    cfg = from_dict(TrainConfig, job["config"])
+    if job["kind"] == "train":
+        from cqdt.train import train
+
+        train(cfg, quiet=True)
+        return
+    from cqdt.data.tasks import get_task
+    from cqdt.pipeline import load_dataset, train_critics
+
+    _, dataset = load_dataset(cfg)
+    train_critics(
+        cfg, get_task(cfg.task), dataset, Path(job["dir"]), seed=job["critics_seed"], quiet=True
+    )
+
+
+def run_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Run `job` (resuming its folder), retrying `job["retries"]` times; never raises."""
+    folder = Path(job["dir"])
+    folder.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    errors: list[str] = []
+    threads = use_cpus(int(job["cpus"]))
+    status: dict[str, Any] = {
+        "id": job["id"],
+        "kind": job["kind"],
+        "torch_threads": threads,
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "pid": os.getpid(),
+    }
+    for attempt in range(int(job["retries"]) + 1):
+        try:
+            _attempt(job)
+        except Exception as err:  # recorded, retried, then reported: the sweep goes on
+            errors.append(f"attempt {attempt + 1}: {type(err).__name__}: {err}")
+            log.warning("%s failed (%s)\n%s", job["id"], err, traceback.format_exc())
+            continue
+        status.update(state="done", attempts=attempt + 1)
+        break
+    else:
+        status.update(state="failed", attempts=len(errors))
+    status.update(errors=errors, wall_s=round(time.monotonic() - start, 3))
+    atomic_write_text(folder / STATUS, json.dumps(status, indent=2) + "\n")
+    return status
+
+
+def tune_trainable(config: dict[str, Any]) -> dict[str, Any]:
+    """The Ray Tune function trainable: one grid point is one job."""
+    return run_job(config["job"])

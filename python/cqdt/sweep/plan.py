@@ -1,0 +1,143 @@
+"""From a spec to jobs: dataset variants written once, one critic bank per distinct key,
+one `cqdt train` folder per run.
+
+Layout of a sweep folder:
+
+    DIR/spec.toml                    the spec the sweep last ran with
+    DIR/datasets/<task>-<variant>.hdf5   variant files (made by `cqdt dataset transform`'s code)
+    DIR/critics/<task>-<variant>-<key>/  CPQ banks, shared by every run whose key matches
+    DIR/runs/<run id>/               a `cqdt train` folder each (config, checkpoint, eval.json)
+
+A critic bank's key hashes everything CPQ training depends on: the dataset's content,
+the κ list, the CPQ config, the episode length, the seed and the device. Runs that agree
+on it (CQDT and QDT of one seed, or every seed with `critics_seed`) share one bank, so no
+bank is ever trained twice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cqdt.config import to_dict
+from cqdt.data.fingerprint import content_hash
+from cqdt.data.tasks import get_task
+from cqdt.data.transforms import Variant
+from cqdt.io import atomic_write_text
+from cqdt.pipeline import RELABEL_MODE, cpq_config, critic_kappas, load_dataset
+from cqdt.presets import TrainConfig
+from cqdt.sweep.spec import SweepSpec
+
+log = logging.getLogger(__name__)
+
+Job = dict[str, Any]  # JSON-ready, so it crosses into a Ray worker as it is
+
+
+@dataclasses.dataclass
+class Plan:
+    """The jobs of a sweep: critic banks first (runs read them), then the runs."""
+
+    out: Path
+    critics: list[Job]
+    runs: list[Job]
+
+
+def _base_config(spec: SweepSpec, task: str) -> TrainConfig:
+    file = spec.files.get(task)
+    return TrainConfig(task=task, dataset=str(file) if file else "")
+
+
+def _variant_file(
+    spec: SweepSpec, out: Path, task: str, variant: Variant, base: dict[str, np.ndarray]
+) -> Path:
+    """Write (once) the variant of `task`'s base dataset; a sidecar keys it by content."""
+    from cqdt.data.dsrl import load_dsrl, save_dsrl
+
+    path = out / "datasets" / f"{task}-{variant.slug}.hdf5"
+    key = {"source_hash": content_hash(base), "variant": dataclasses.asdict(variant)}
+    sidecar = path.with_suffix(".json")
+    if path.is_file() and sidecar.is_file() and json.loads(sidecar.read_text()) == key:
+        return path
+    data, _, note = variant.apply(base)
+    save_dsrl(path, data, attrs={"transform": note, "source": _base_config(spec, task).dataset})
+    load_dsrl(path)  # what the runs will read must be a valid file
+    atomic_write_text(sidecar, json.dumps(key, sort_keys=True) + "\n")
+    log.info("dataset variant %s: %s", path, note)
+    return path
+
+
+def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
+    """The hash of everything a CPQ bank depends on (see the module docstring)."""
+    task = get_task(cfg.task)
+    payload = {
+        "data": data_hash,
+        "kappas": list(critic_kappas(cfg, task)),
+        "cpq": to_dict(cpq_config(cfg.cpq_preset)),
+        "episode_len": task.episode_len,
+        "seed": seed,
+        "device": cfg.device,
+    }
+    text = json.dumps(payload, sort_keys=True, default=str)
+    return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
+
+
+def make_plan(spec: SweepSpec, out: Path) -> Plan:
+    """Materialise dataset variants and lay out every job of `spec` under `out`."""
+    out = out.resolve()
+    datasets: dict[tuple[str, Variant], tuple[str, str]] = {}  # -> (file or "", content hash)
+    for task in spec.tasks:
+        _, base = load_dataset(_base_config(spec, task))
+        for variant in spec.variants:
+            if variant.kind == "original":
+                data_hash = content_hash(base)
+                datasets[task, variant] = (_base_config(spec, task).dataset, data_hash)
+            else:
+                path = _variant_file(spec, out, task, variant, base)
+                data_hash = json.loads(path.with_suffix(".json").read_text())["source_hash"]
+                datasets[task, variant] = (str(path), f"{data_hash}/{variant.slug}")
+    common = {"cpus": spec.cpus_per_run, "gpus": spec.gpus_per_run, "retries": spec.retries}
+    critics: dict[str, Job] = {}
+    runs = []
+    for run in spec.runs():
+        file, data_hash = datasets[run.task, run.variant]
+        cfg = dataclasses.replace(run.config, dataset=file)
+        critics_dir = ""
+        if RELABEL_MODE[run.algo] != "none" and not cfg.critics_dir:
+            seed = run.seed if spec.critics_seed is None else spec.critics_seed
+            key = critics_key(cfg, data_hash, seed)
+            folder = out / "critics" / f"{run.task}-{run.variant.slug}-{key}"
+            critics_dir = str(folder)
+            critics.setdefault(
+                key,
+                {
+                    "kind": "critics",
+                    "id": folder.name,
+                    "dir": critics_dir,
+                    "config": to_dict(dataclasses.replace(cfg, out=critics_dir)),
+                    "critics_seed": seed,
+                    **common,
+                },
+            )
+        folder = out / "runs" / run.run_id
+        cfg = dataclasses.replace(
+            cfg,
+            out=str(folder),
+            critics_dir=critics_dir,
+            labels=tuple(f"{k}={v}" for k, v in run.labels.items()),
+        )
+        runs.append(
+            {
+                "kind": "train",
+                "id": run.run_id,
+                "dir": str(folder),
+                "config": to_dict(cfg),
+                **common,
+            }
+        )
+    return Plan(out, list(critics.values()), runs)

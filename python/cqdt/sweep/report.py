@@ -1,0 +1,306 @@
+"""`cqdt report DIR`: the paper's tables, as Markdown and CSV, and plots, from the runs'
+`eval.json` files alone (the labels a sweep writes into them say which grid point each is).
+
+Layouts:
+- Table 1: per dataset variant, one row per method (algorithm, plus any extra grid axis)
+  and a (reward, cost) column pair per task, normalized and averaged over the evaluation
+  limits of each run, mean ± std over seeds; the Average column is the mean over tasks;
+  the best safe reward of each task (mean cost <= 1) is in bold.
+- By dataset variant (Figures 5–8): when the grid has more than one dataset, per task, one
+  row per method and a column pair per variant.
+- Targets (Tables 8–9): runs evaluated at Table 7's zero-shot or robustness pairs, one
+  table per method: a row per setting (c01-rX / cX-r01 ...), a column pair per task.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cqdt.errors import ConfigError
+from cqdt.io import atomic_write_text
+
+AXES = ("task", "dataset", "algo", "seed")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunResult:
+    """One run's eval.json: its grid labels and its per-target rows."""
+
+    labels: dict[str, str]
+    eval_targets: str
+    rows: list[dict[str, float]]
+
+    @property
+    def method(self) -> str:
+        """The algorithm, plus the values of any grid axis beyond the four standard ones."""
+        extra = [
+            f"{k}={v}"
+            for k, v in sorted(self.labels.items())
+            if k not in AXES and k != "eval_targets"
+        ]
+        return self.labels["algo"] + (f" ({', '.join(extra)})" if extra else "")
+
+    def score(self) -> tuple[float, float]:
+        """(normalized reward, normalized cost), averaged over the run's targets."""
+        return (
+            float(np.mean([r["norm_reward"] for r in self.rows])),
+            float(np.mean([r["norm_cost"] for r in self.rows])),
+        )
+
+
+def load_results(folder: str | Path) -> list[RunResult]:
+    """Every eval.json under `folder` (Ray's own trial folders are skipped), sorted."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise ConfigError(f"{folder} is not a folder")
+    results = []
+    for path in sorted(root.rglob("eval.json")):
+        if "ray" in path.relative_to(root).parts[:1]:
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise ConfigError(f"{path} is not valid JSON: {err}") from None
+        labels = {
+            "task": str(data.get("task", "?")),
+            "dataset": "original",
+            "algo": str(data.get("algo", "?")),
+            "seed": str(data.get("seed", "?")),
+            **{str(k): str(v) for k, v in dict(data.get("labels", {})).items()},
+        }
+        results.append(
+            RunResult(labels, str(data.get("eval_targets", "kappas")), list(data["results"]))
+        )
+    if not results:
+        raise ConfigError(f"no eval.json under {folder}: nothing to report")
+    return results
+
+
+def _stats(values: Sequence[float]) -> tuple[float, float]:
+    arr = np.asarray(values, dtype=np.float64)
+    return float(arr.mean()), float(arr.std())
+
+
+def _cell(mean: float, std: float, n: int, bold: bool = False) -> str:
+    text = f"{mean:.3f} ± {std:.3f}" if n > 1 else f"{mean:.3f}"
+    return f"**{text}**" if bold else text
+
+
+@dataclasses.dataclass
+class Summary:
+    """Mean ± std over seeds of a (task, dataset, method) group's run scores."""
+
+    task: str
+    dataset: str
+    method: str
+    reward: tuple[float, float]
+    cost: tuple[float, float]
+    seeds: int
+
+
+def summarize(results: Sequence[RunResult]) -> list[Summary]:
+    """One Summary per (task, dataset, method) over the runs of the Table 1 protocol."""
+    groups: dict[tuple[str, str, str], list[tuple[float, float]]] = defaultdict(list)
+    for r in results:
+        if r.eval_targets == "kappas":
+            groups[r.labels["task"], r.labels["dataset"], r.method].append(r.score())
+    out = []
+    for (task, dataset, method), scores in sorted(groups.items()):
+        rewards, costs = zip(*scores, strict=True)
+        out.append(Summary(task, dataset, method, _stats(rewards), _stats(costs), len(scores)))
+    return out
+
+
+def _order(values: Sequence[str]) -> list[str]:
+    return sorted(set(values), key=lambda v: (v != "original", v))
+
+
+def table1(summaries: Sequence[Summary], dataset: str) -> str:
+    """The Table 1 layout for one dataset variant (Markdown)."""
+    rows = [s for s in summaries if s.dataset == dataset]
+    tasks = sorted({s.task for s in rows})
+    methods = sorted({s.method for s in rows})
+    by = {(s.task, s.method): s for s in rows}
+    best = {}
+    for task in tasks:
+        safe = [s for s in rows if s.task == task and s.cost[0] <= 1.0]
+        if safe:
+            best[task] = max(safe, key=lambda s: s.reward[0]).method
+    head = ["Method"] + [f"{t} {m}" for t in tasks for m in ("reward", "cost")]
+    head += ["Average reward", "Average cost"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for method in methods:
+        cells = [method]
+        means_r, means_c = [], []
+        for task in tasks:
+            s = by.get((task, method))
+            if s is None:
+                cells += ["–", "–"]
+                continue
+            bold = best.get(task) == method
+            cells += [_cell(*s.reward, s.seeds, bold), _cell(*s.cost, s.seeds, bold)]
+            means_r.append(s.reward[0])
+            means_c.append(s.cost[0])
+        complete = len(means_r) == len(tasks)
+        cells += [f"{np.mean(means_r):.3f}", f"{np.mean(means_c):.3f}"] if complete else ["–", "–"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def by_variant(summaries: Sequence[Summary], task: str) -> str:
+    """Per task: one row per method, a (reward, cost) pair per dataset variant (Markdown)."""
+    rows = [s for s in summaries if s.task == task]
+    datasets = _order([s.dataset for s in rows])
+    by = {(s.dataset, s.method): s for s in rows}
+    head = ["Method"] + [f"{d} {m}" for d in datasets for m in ("reward", "cost")]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for method in sorted({s.method for s in rows}):
+        cells = [method]
+        for d in datasets:
+            s = by.get((d, method))
+            cells += (
+                ["–", "–"] if s is None else [_cell(*s.reward, s.seeds), _cell(*s.cost, s.seeds)]
+            )
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def target_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
+    """Per (kind, task, dataset, method, target index): mean ± std over seeds."""
+    groups: dict[tuple[str, str, str, str, int], list[dict[str, float]]] = defaultdict(list)
+    for r in results:
+        if r.eval_targets == "kappas":
+            continue
+        for i, row in enumerate(r.rows):
+            key = (r.eval_targets, r.labels["task"], r.labels["dataset"], r.method, i)
+            groups[key].append(row)
+    out = []
+    for (kind, task, dataset, method, i), rows in sorted(groups.items()):
+        entry: dict[str, Any] = {
+            "kind": kind,
+            "task": task,
+            "dataset": dataset,
+            "method": method,
+            "index": i + 1,
+            "target_return": rows[0]["target_return"],
+            "target_cost": rows[0]["target_cost"],
+            "seeds": len(rows),
+        }
+        for metric in ("reward", "cost", "norm_reward", "norm_cost"):
+            entry[metric], entry[f"{metric}_std"] = _stats([row[metric] for row in rows])
+        out.append(entry)
+    return out
+
+
+def _setting(kind: str, index: int) -> str:
+    return f"c{index:02d}-rX" if kind == "zeroshot" else f"cX-r{index:02d}"
+
+
+def targets_table(rows: Sequence[dict[str, Any]], kind: str, method: str, dataset: str) -> str:
+    """The Tables 8–9 layout for one method (Markdown): a row per setting, a pair per task."""
+    sel = [
+        r for r in rows if r["kind"] == kind and r["method"] == method and r["dataset"] == dataset
+    ]
+    tasks = sorted({r["task"] for r in sel})
+    by = {(r["task"], r["index"]): r for r in sel}
+    head = ["Setting"] + [f"{t} {m}" for t in tasks for m in ("reward", "cost")]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for index in sorted({r["index"] for r in sel}):
+        cells = [_setting(kind, index)]
+        for task in tasks:
+            r = by.get((task, index))
+            cells += (
+                ["–", "–"]
+                if r is None
+                else [
+                    _cell(r["norm_reward"], r["norm_reward_std"], r["seeds"]),
+                    _cell(r["norm_cost"], r["norm_cost_std"], r["seeds"]),
+                ]
+            )
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _csv(rows: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    return buf.getvalue()
+
+
+def _summary_rows(summaries: Sequence[Summary]) -> list[dict[str, Any]]:
+    return [
+        {
+            "task": s.task,
+            "dataset": s.dataset,
+            "method": s.method,
+            "norm_reward": round(s.reward[0], 6),
+            "norm_reward_std": round(s.reward[1], 6),
+            "norm_cost": round(s.cost[0], 6),
+            "norm_cost_std": round(s.cost[1], 6),
+            "seeds": s.seeds,
+        }
+        for s in summaries
+    ]
+
+
+def render(results: Sequence[RunResult]) -> tuple[str, list[dict[str, Any]], list[dict[str, Any]]]:
+    """(Markdown report, Table 1 CSV rows, target-sweep CSV rows) of `results`."""
+    summaries = summarize(results)
+    targets = target_rows(results)
+    parts = [
+        "Normalized reward and cost (DSRL: cost / κ), mean ± std over seeds; each run's "
+        "figures are averaged over its evaluation limits. Bold: the best reward of a task "
+        "among methods whose mean cost is <= 1.",
+    ]
+    datasets = _order([s.dataset for s in summaries])
+    for dataset in datasets:
+        parts.append(f"## Table 1 layout: dataset `{dataset}`\n\n{table1(summaries, dataset)}")
+    if len(datasets) > 1:
+        for task in sorted({s.task for s in summaries}):
+            parts.append(f"## By dataset variant: {task}\n\n{by_variant(summaries, task)}")
+    for kind in ("zeroshot", "robust"):
+        for dataset in _order([r["dataset"] for r in targets if r["kind"] == kind]):
+            for method in sorted({r["method"] for r in targets if r["kind"] == kind}):
+                title = "Zero-shot" if kind == "zeroshot" else "Robustness"
+                parts.append(
+                    f"## {title} (Table 7 targets): {method}, dataset `{dataset}`\n\n"
+                    "Cost normalized by each setting's target cost.\n\n"
+                    + targets_table(targets, kind, method, dataset)
+                )
+    return "\n\n".join(parts) + "\n", _summary_rows(summaries), targets
+
+
+def write_report(
+    folder: str | Path, out: str | Path | None = None, plots: bool = True
+) -> list[Path]:
+    """Write report.md, table.csv, targets.csv and the plots into `out` (default
+    `folder/report`); returns the files written."""
+    from cqdt.sweep import report_plots
+
+    results = load_results(folder)
+    dest = Path(out) if out is not None else Path(folder) / "report"
+    markdown, table, targets = render(results)
+    written = []
+    for name, text in (
+        ("report.md", "# Sweep report\n\n" + markdown),
+        ("table.csv", _csv(table)),
+        ("targets.csv", _csv(targets)),
+    ):
+        if text:
+            atomic_write_text(dest / name, text)
+            written.append(dest / name)
+    if plots:
+        written += report_plots.write_plots(summarize(results), targets, dest / "plots")
+    return written

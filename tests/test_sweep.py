@@ -1,0 +1,289 @@
+"""`cqdt sweep` / `cqdt report`: a tiny toy grid (CDT and CQDT x 2 seeds), run in sequence,
+killed with kill -9 and resumed, and run on local Ray; the three reports must be identical,
+finished runs are never redone and a critic bank is trained once."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import cqdt
+from cqdt.errors import ConfigError
+from cqdt.sweep import jobs as jobs_mod
+from cqdt.sweep import run_sweep
+from cqdt.sweep.report import load_results, render, write_report
+from cqdt.sweep.spec import parse_spec
+
+SPEC = """
+name = "tiny"
+[shared]
+preset = "toy"
+episodes = 2
+cpus_per_run = 1
+critics_seed = 0
+[shared.overrides]
+update_steps = 120
+checkpoint_every = 20
+log_every = 20
+cpq_preset = "smoke"
+device = "cpu"
+[grid]
+tasks = ["toy"]
+datasets = ["original"]
+algos = ["cdt", "cqdt"]
+seeds = [0, 1]
+"""
+RUN_IDS = [f"Toy-original-{a}-s{s}" for a in ("cdt", "cqdt") for s in (0, 1)]
+
+
+def _spec(tmp_path: Path, text: str = SPEC) -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(text)
+    return path
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    src = str(Path(cqdt.__file__).resolve().parents[1])
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _report(folder: Path) -> str:
+    return render(load_results(folder))[0]
+
+
+def _files(run: Path) -> dict[str, tuple[int, bytes]]:
+    return {
+        name: ((run / name).stat().st_mtime_ns, (run / name).read_bytes())
+        for name in ("eval.json", "checkpoint.pt", "metrics.csv", "config.json")
+    }
+
+
+@pytest.fixture(scope="module")
+def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The uninterrupted reference: the grid on the local runner."""
+    tmp = tmp_path_factory.mktemp("local")
+    summary = run_sweep(_spec(tmp), tmp / "out", runner="local", quiet=True)
+    assert summary["done"] == 4 and summary["failed"] == [] and summary["critics"] == 1
+    return tmp / "out"
+
+
+@pytest.mark.slow
+def test_local_sweep_runs_every_point_and_trains_one_critic_bank(local_sweep: Path) -> None:
+    runs = sorted(p.name for p in (local_sweep / "runs").iterdir())
+    assert runs == sorted(RUN_IDS)
+    banks = list((local_sweep / "critics").iterdir())
+    assert len(banks) == 1  # critics_seed = 0: both CQDT seeds read one bank
+    for run in RUN_IDS:
+        cfg = json.loads((local_sweep / "runs" / run / "config.json").read_text())
+        assert cfg["critics_dir"] == (str(banks[0]) if "cqdt" in run else "")
+        assert not (local_sweep / "runs" / run / "critics").exists()  # never trained in the run
+        status = json.loads((local_sweep / "runs" / run / "sweep.json").read_text())
+        assert status["state"] == "done" and status["torch_threads"] == 1
+        result = json.loads((local_sweep / "runs" / run / "eval.json").read_text())
+        assert result["step"] == 120 and result["labels"]["seed"] == run[-1]
+    # one CPQ run: its metrics were written by a single, uninterrupted training
+    rows = [
+        tuple(line.split(",")[:2])
+        for line in (banks[0] / "metrics.csv").read_text().splitlines()[1:]
+    ]
+    assert rows and len(rows) == len(set(rows))
+    report = _report(local_sweep)
+    assert "| cdt |" in report and "| cqdt |" in report and "±" in report
+    written = write_report(local_sweep)
+    assert {p.name for p in written} >= {
+        "report.md",
+        "table.csv",
+        "bars_Toy.png",
+        "scatter_Toy.png",
+    }
+
+
+@pytest.mark.slow
+def test_rerun_of_a_finished_sweep_redoes_nothing(local_sweep: Path) -> None:
+    before = {run: _files(local_sweep / "runs" / run) for run in RUN_IDS}
+    spec = _spec(local_sweep.parent)
+    summary = run_sweep(spec, local_sweep, runner="local", quiet=True)
+    assert summary["done"] == 4
+    assert {run: _files(local_sweep / "runs" / run) for run in RUN_IDS} == before
+
+
+@pytest.mark.slow
+def test_kill_minus_nine_then_resume_finishes_and_keeps_finished_runs(
+    tmp_path: Path, local_sweep: Path
+) -> None:
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cqdt.cli", "sweep", str(_spec(tmp_path)), "--out", str(out)]
+    cmd += ["--runner", "local", "--no-report"]
+    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first, second = out / "runs" / RUN_IDS[0], out / "runs" / RUN_IDS[1]
+    deadline = time.monotonic() + 300
+    # kill once the first run is finished and the second has a checkpoint but no result
+    while not ((first / "sweep.json").exists() and (second / "checkpoint.pt").exists()):
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (second / "eval.json").exists()
+    finished = _files(first)
+    resume = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
+    assert resume.returncode == 0, resume.stderr
+    assert "resumed" in resume.stderr  # the killed run continued from its checkpoint
+    assert _files(first) == finished  # not retrained, not re-evaluated
+    for run in RUN_IDS:
+        assert json.loads((out / "runs" / run / "eval.json").read_text())["step"] == 120
+    assert _report(out) == _report(local_sweep)  # bit-identical to the uninterrupted grid
+
+
+@pytest.mark.slow
+def test_ray_runner_gives_the_local_report(tmp_path: Path, local_sweep: Path) -> None:
+    pytest.importorskip("ray.tune")
+    summary = run_sweep(_spec(tmp_path), tmp_path / "out", runner="ray", quiet=True)
+    assert summary["runner"] == "ray" and summary["done"] == 4, summary
+    for run in RUN_IDS:
+        status = json.loads((tmp_path / "out" / "runs" / run / "sweep.json").read_text())
+        assert status["torch_threads"] == 1  # set to the trial's CPUs, and checked
+        assert status["pid"] != os.getpid()  # it ran in a Ray worker
+    assert _report(tmp_path / "out") == _report(local_sweep)
+
+
+def test_a_failing_run_is_retried_recorded_and_the_sweep_goes_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls: list[str] = []
+
+    def attempt(job: dict[str, Any]) -> None:
+        calls.append(job["id"])
+        if job["id"].endswith("s1"):
+            raise RuntimeError("injected failure")
+        Path(job["dir"], "eval.json").write_text(json.dumps({"step": 120}))
+
+    monkeypatch.setattr(jobs_mod, "_attempt", attempt)
+    text = SPEC.replace('algos = ["cdt", "cqdt"]', 'algos = ["cdt"]')
+    summary = run_sweep(_spec(tmp_path, text), tmp_path / "out", runner="local", quiet=True)
+    assert calls == ["Toy-original-cdt-s0", "Toy-original-cdt-s1", "Toy-original-cdt-s1"]
+    assert summary["done"] == 1
+    (fail,) = summary["failed"]
+    assert fail["id"] == "Toy-original-cdt-s1" and len(fail["errors"]) == 2
+    assert "injected failure" in fail["errors"][0]
+    saved = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert saved["failed"][0]["id"] == "Toy-original-cdt-s1"
+
+
+BAD_SPECS = [
+    ('algos = ["cdt", "cqdt"]', 'algos = ["cdt", "dqn"]', "grid.algos"),
+    ('tasks = ["toy"]', 'tasks = ["Pong"]', "grid.tasks"),
+    ("seeds = [0, 1]", "seeds = []", "grid.seeds"),
+    ('datasets = ["original"]', 'datasets = ["reward-stich 0.3"]', "grid.datasets"),
+    ('datasets = ["original"]', 'datasets = ["reward-stitch 1.5"]', "grid.datasets"),
+    (
+        "critics_seed = 0",
+        'critics_seed = 0\ndatasets = { Toy = "missing.hdf5" }',
+        "shared.datasets.Toy",
+    ),
+    ("update_steps = 120", "update_stepz = 120", "shared.overrides.update_stepz"),
+    ("update_steps = 120", 'update_steps = "many"', "shared.overrides.update_steps"),
+    ("update_steps = 120", "seed = 3", "shared.overrides.seed"),
+    ('preset = "toy"', 'preset = "huge"', "shared.preset"),
+    ('cpq_preset = "smoke"', 'cpq_preset = "tiny"', "cpq_preset"),
+    ("cpus_per_run = 1", "cpus_per_run = 0", "shared.cpus_per_run"),
+    ("[grid]", "[grid]\nsizes = [1]", "grid: unknown field"),
+]
+
+
+@pytest.mark.parametrize(("old", "new", "field"), BAD_SPECS)
+def test_a_bad_spec_fails_before_any_run_and_names_the_field(
+    tmp_path: Path, old: str, new: str, field: str
+) -> None:
+    assert old in SPEC
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")) as err:
+        run_sweep(_spec(tmp_path, SPEC.replace(old, new)), tmp_path / "out", runner="local")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "out").exists()  # nothing was started
+
+
+def test_grid_axes_expand_into_named_runs_with_labels() -> None:
+    import tomllib
+
+    data = tomllib.loads(SPEC)
+    data["grid"]["overrides"] = {"eval_targets": ["kappas", "zeroshot"]}
+    data["grid"]["datasets"] = ["original", "reward-stitch 0.3 kappa=10"]
+    data["grid"]["tasks"] = ["CarCircle"]
+    data["shared"]["overrides"]["seq_len"] = 10
+    runs = parse_spec(data, "x").runs()
+    assert len(runs) == 2 * 2 * 2 * 2
+    ids = {r.run_id for r in runs}
+    assert "CarCircle-reward-stitch-0.3-k10-cqdt-eval_targets=zeroshot-s1" in ids
+    assert runs[0].labels == {
+        "task": "CarCircle",
+        "dataset": "original",
+        "algo": "cdt",
+        "seed": "0",
+        "eval_targets": "kappas",
+    }
+    assert all(r.config.update_steps == 120 and r.config.num_threads == 1 for r in runs)
+
+
+def _eval_json(
+    folder: Path, labels: dict[str, str], rows: list[tuple[float, float]], kind: str
+) -> None:
+    folder.mkdir(parents=True)
+    entries = [
+        {
+            "target_return": 100.0 + 10 * i,
+            "target_cost": 10.0 * (i + 1),
+            "kappa": 10.0 * (i + 1),
+            "reward": 100 * r,
+            "cost": 10.0 * (i + 1) * c,
+            "norm_reward": r,
+            "norm_cost": c,
+        }
+        for i, (r, c) in enumerate(rows)
+    ]
+    payload = {"task": labels["task"], "algo": labels["algo"], "seed": int(labels["seed"])}
+    payload.update(labels=labels, eval_targets=kind, step=1, results=entries)
+    (folder / "eval.json").write_text(json.dumps(payload))
+
+
+def test_report_tables_against_hand_computed_figures(tmp_path: Path) -> None:
+    scores = {  # (algo, dataset, seed) -> per-κ (norm reward, norm cost)
+        ("cdt", "original", 0): [(0.4, 0.5), (0.6, 0.7)],  # run mean (0.5, 0.6)
+        ("cdt", "original", 1): [(0.6, 0.9), (0.8, 1.1)],  # run mean (0.7, 1.0)
+        ("cqdt", "original", 0): [(0.9, 1.5), (0.9, 1.5)],  # higher reward, unsafe
+        ("cqdt", "original", 1): [(0.9, 1.3), (0.9, 1.3)],
+        ("cqdt", "sparse-10", 0): [(0.2, 0.1), (0.4, 0.3)],
+    }
+    for (algo, dataset, seed), rows in scores.items():
+        labels = {"task": "CarCircle", "dataset": dataset, "algo": algo, "seed": str(seed)}
+        _eval_json(tmp_path / f"{algo}-{dataset}-{seed}", labels, rows, "kappas")
+    zs = {"task": "CarCircle", "dataset": "original", "algo": "cqdt", "seed": "0"}
+    _eval_json(
+        tmp_path / "zs", {**zs, "eval_targets": "zeroshot"}, [(0.1, 0.2), (0.3, 0.4)], "zeroshot"
+    )
+    markdown, table, targets = render(load_results(tmp_path))
+    # cdt: reward mean 0.6, std 0.1; cost mean 0.8, std 0.2 -> the best safe row, in bold
+    assert "| cdt | **0.600 ± 0.100** | **0.800 ± 0.200** | 0.600 | 0.800 |" in markdown
+    assert "| cqdt | 0.900 ± 0.000 | 1.400 ± 0.100 | 0.900 | 1.400 |" in markdown
+    assert "## Table 1 layout: dataset `sparse-10`" in markdown
+    assert "| cqdt | **0.300** | **0.200** | 0.300 | 0.200 |" in markdown  # one seed: no ±
+    assert "## By dataset variant: CarCircle" in markdown
+    assert "| cdt | 0.600 ± 0.100 | 0.800 ± 0.200 | – | – |" in markdown
+    assert "| c01-rX | 0.100 | 0.200 |" in markdown and "| c02-rX | 0.300 | 0.400 |" in markdown
+    assert [(r["method"], r["dataset"], r["seeds"]) for r in table] == [
+        ("cdt", "original", 2),
+        ("cqdt", "original", 2),
+        ("cqdt", "sparse-10", 1),
+    ]
+    assert [(t["index"], t["target_cost"]) for t in targets] == [(1, 10.0), (2, 20.0)]
+    written = write_report(tmp_path, tmp_path / "rep")
+    assert (tmp_path / "rep" / "plots" / "zeroshot_CarCircle.png") in written
