@@ -126,3 +126,63 @@ def test_corrupt_checkpoint_is_a_checkpoint_error(tmp_path: Path) -> None:
         load_checkpoint(tmp_path / "missing.pt")
     save_checkpoint(bad, {"step": 1}, note="x")
     assert load_checkpoint(bad)["extra"] == {"note": "x"}
+
+
+def test_flipped_bytes_in_tensor_data_are_caught_by_the_checksum(tmp_path: Path) -> None:
+    path = tmp_path / CHECKPOINT
+    weights = torch.arange(4096, dtype=torch.float32)
+    save_checkpoint(path, {"model": {"w": weights}, "step": 3})
+    assert torch.equal(load_checkpoint(path)["trainer"]["model"]["w"], weights)
+    raw = bytearray(path.read_bytes())
+    # the tensor's storage: find its bytes in the zip (stored uncompressed) and flip 64 of them
+    at = raw.find(weights[1000:1016].numpy().tobytes())
+    assert at > 0
+    raw[at : at + 64] = bytes(b ^ 0xFF for b in raw[at : at + 64])
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="checksum mismatch"):
+        load_checkpoint(path)
+
+
+def test_orphan_temp_files_of_a_killed_save_are_removed_on_the_next_run(tmp_path: Path) -> None:
+    from cqdt.io import folder_lock
+
+    orphan = tmp_path / ".checkpoint.pt.abc123.tmp"  # what atomic_path leaves after kill -9
+    orphan.write_bytes(b"half a checkpoint")
+    keep = tmp_path / "notes.tmp"  # not one of ours
+    keep.write_text("x")
+    with folder_lock(tmp_path):
+        assert not orphan.exists() and keep.exists()
+
+
+def test_a_second_writer_is_refused_with_the_holders_pid(tmp_path: Path) -> None:
+    from cqdt.io import folder_lock
+
+    with folder_lock(tmp_path):
+        with pytest.raises(
+            ConfigError, match=rf"in use by another cqdt process \(PID {os.getpid()}\)"
+        ):
+            train(preset("toy", out=str(tmp_path), **OPTIONS), quiet=True)
+    # released: the same folder trains
+    train(
+        preset("toy", out=str(tmp_path), **{**OPTIONS, "update_steps": 2}),
+        quiet=True,
+        final_eval=False,
+    )
+
+
+def test_a_full_disk_during_a_checkpoint_says_disk_full(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import errno
+
+    from cqdt import io
+
+    def failing_save(obj: object, f: object) -> None:
+        raise RuntimeError("[enforce fail at inline_container.cc:603] . PytorchStreamWriter failed")
+
+    monkeypatch.setattr(torch, "save", failing_save)
+    monkeypatch.setattr(io, "free_bytes", lambda folder: 0)
+    with pytest.raises(OSError, match="disk full") as err:
+        save_checkpoint(tmp_path / CHECKPOINT, {"step": 1})
+    assert err.value.errno == errno.ENOSPC and err.value.filename == str(tmp_path / CHECKPOINT)
+    assert list(tmp_path.iterdir()) == []  # no partial file, no orphan

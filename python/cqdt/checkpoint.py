@@ -8,6 +8,7 @@ It is written to a temporary file and renamed (cqdt.io), so a run killed at any 
 
 from __future__ import annotations
 
+import hashlib
 import random
 from pathlib import Path
 from typing import Any
@@ -52,11 +53,57 @@ def set_rng_state(state: dict[str, Any]) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def payload_digest(obj: Any) -> str:
+    """BLAKE2b over a checkpoint payload: every tensor's dtype, shape and bytes and every
+    primitive, in key order. Stored in the file and checked on load, so a flipped byte
+    that still unpickles is caught instead of training on from corrupt weights."""
+    digest = hashlib.blake2b(digest_size=16)
+
+    def walk(x: Any) -> None:
+        if isinstance(x, torch.Tensor):
+            t = x.detach().cpu().contiguous()
+            digest.update(f"T{t.dtype}{tuple(t.shape)}".encode())
+            digest.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(x, dict):
+            digest.update(b"D")
+            for k in sorted(x, key=str):
+                digest.update(repr(k).encode())
+                walk(x[k])
+        elif isinstance(x, list | tuple):
+            digest.update(f"L{len(x)}".encode())
+            for v in x:
+                walk(v)
+        else:
+            digest.update(repr(x).encode())
+
+    walk(obj)
+    return digest.hexdigest()
+
+
+def with_digest(payload: dict[str, Any]) -> dict[str, Any]:
+    """`payload` plus its `checksum` entry."""
+    return {**payload, "checksum": payload_digest(payload)}
+
+
+def verify_digest(payload: dict[str, Any], path: Path) -> None:
+    """CheckpointError if the stored checksum does not match (files without one predate it)."""
+    stored = payload.get("checksum")
+    if stored is None:
+        return
+    body = {k: v for k, v in payload.items() if k != "checksum"}
+    if payload_digest(body) != stored:
+        raise CheckpointError(
+            f"{path}: checksum mismatch, the file is corrupt; delete it to restart the run "
+            "from scratch, or restore it from a copy"
+        )
+
+
 def save_checkpoint(path: str | Path, trainer_state: dict[str, Any], **extra: Any) -> None:
-    """Write `trainer_state` + RNG states + `extra` (primitives/tensors) atomically."""
+    """Write `trainer_state` + RNG states + `extra` (primitives/tensors) atomically, with a
+    checksum that `load_checkpoint` verifies."""
     payload = {"format": FORMAT, "trainer": trainer_state, "rng": rng_state(), "extra": extra}
     with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+        torch.save(with_digest(payload), tmp)
 
 
 def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict[str, Any]:
@@ -70,6 +117,7 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict[str, An
         raise CheckpointError(f"{p}: cannot be read as a cqdt checkpoint ({err})") from err
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{p}: not a cqdt checkpoint of format {FORMAT}")
+    verify_digest(payload, p)
     return payload
 
 

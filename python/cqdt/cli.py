@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "collect": ("cqdt.commands.collect", "generate a DSRL-format dataset on pybullet"),
     "dataset": ("cqdt.commands.dataset", "inspect or transform DSRL-format datasets"),
     "critics": ("cqdt.commands.critics", "train CPQ critics for a list of cost limits"),
+    "critics report": (
+        "cqdt.commands.critics_report",
+        "calibration of a critic bank: its policies' real cost, its Q, what it relabels",
+    ),
     "train": ("cqdt.commands.train", "train CDT / CQDT / QDT on a dataset"),
     "evaluate": ("cqdt.commands.evaluate", "evaluate a trained policy in its environment"),
     "sweep": ("cqdt.commands.sweep", "run a grid of training runs (Ray Tune or in sequence)"),
@@ -39,7 +43,7 @@ ENVIRONMENT = """environment:
 
 
 def _top_parser() -> argparse.ArgumentParser:
-    lines = "\n".join(f"  {name:<12} {text}" for name, (_, text) in COMMANDS.items())
+    lines = "\n".join(f"  {name:<15} {text}" for name, (_, text) in COMMANDS.items())
     return argparse.ArgumentParser(
         prog="cqdt",
         description="Constrained Q-learning Decision Transformer (safe offline RL).",
@@ -64,6 +68,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(__version__)
         return 0
     name = args[0]
+    if len(args) > 1 and f"{name} {args[1]}" in COMMANDS:  # a two-word command
+        name = f"{name} {args[1]}"
+        args = [name, *args[2:]]
     if name not in COMMANDS:
         top.error(f"unknown command {name!r}; choose from {', '.join(COMMANDS)}")
     module_name, text = COMMANDS[name]
@@ -85,6 +92,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         code = module.main(ns)
     except CQDTError as err:
         print(f"cqdt {name}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"cqdt {name}: interrupted; rerun the same command to resume from the last checkpoint",
+            file=sys.stderr,
+        )
+        return 130
+    except OSError as err:  # unwritable folder, full disk, missing file: the OS's own words
+        where = f": {err.filename}" if err.filename else ""
+        print(f"cqdt {name}: error: {err.strerror or err}{where}", file=sys.stderr)
         return 2
     return int(code or 0)
 

@@ -119,7 +119,13 @@ def save_config(cfg: Any, path: str | Path) -> None:
 
 def load_config(cls: type[T], path: str | Path) -> T:
     """Read a config written by `save_config`; unknown keys are an error, missing keep defaults."""
-    return from_dict(cls, json.loads(Path(path).read_text()), where=str(path))
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ConfigError(f"{path}: unreadable config ({err}); fix or delete it") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config is a JSON object, got {type(data).__name__}")
+    return from_dict(cls, data, where=str(path))
 
 
 def from_dict(cls: type[T], values: dict[str, Any], where: str = "config") -> T:
@@ -133,4 +139,7 @@ def from_dict(cls: type[T], values: dict[str, Any], where: str = "config") -> T:
     for k, v in list(data.items()):
         if isinstance(v, list) and typing.get_origin(unwrap_optional(hints[k])[0]) is tuple:
             data[k] = tuple(v)
-    return cls(**data)
+    try:
+        return cls(**data)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}: invalid {cls.__name__} ({err})") from None

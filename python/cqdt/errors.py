@@ -19,3 +19,8 @@ class ConfigError(CQDTError, ValueError):
 
 class CheckpointError(CQDTError):
     """A checkpoint is missing, corrupt, or from an incompatible version or dataset."""
+
+
+class NonFiniteError(CQDTError, FloatingPointError):
+    """Training produced a NaN or infinite loss, gradient or parameter; the message names the
+    step and the quantity, and the run's last checkpoint (saved before it) is kept."""

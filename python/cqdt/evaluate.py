@@ -147,6 +147,58 @@ def rollout(
     return Episodes(*(np.concatenate([o[i] for o in out]) for i in range(3)))
 
 
+def rollout_policy(
+    policy: Callable[[np.ndarray], np.ndarray],
+    make: Callable[[int], Any],
+    *,
+    episodes: int,
+    episode_len: int,
+    seed: int = 0,
+    num_envs: int = 10,
+) -> tuple[Episodes, np.ndarray]:
+    """Run a Markov policy `obs [B, S] -> actions [B, A]` (CPQ's, a baseline's) for
+    `episodes` episodes with the reset seeds `rollout` uses; also returns each episode's
+    first observation [episodes, S] (where a critic's Q(s_0, π(s_0)) is read)."""
+    if episodes < 1 or num_envs < 1:
+        raise ConfigError(f"episodes and num_envs must be >= 1, got {episodes}, {num_envs}")
+    pool = [make(seed + i) for i in range(min(num_envs, episodes))]
+    rets, costs, lengths, starts = [], [], [], []
+    try:
+        for start in range(0, episodes, len(pool)):
+            ids = range(start, min(start + len(pool), episodes))
+            envs = pool[: len(ids)]
+            obs = np.stack(
+                [
+                    np.asarray(env.reset(seed=episode_seed(seed, e))[0], np.float32).reshape(-1)
+                    for env, e in zip(envs, ids, strict=True)
+                ]
+            )
+            starts.append(obs.copy())
+            ret, cost = np.zeros(len(envs)), np.zeros(len(envs))
+            length = np.zeros(len(envs), np.int64)
+            active = np.ones(len(envs), bool)
+            for _ in range(episode_len):
+                idx = np.flatnonzero(active)
+                if idx.size == 0:
+                    break
+                act = np.asarray(policy(obs[idx]))
+                for j, i in enumerate(idx.tolist()):
+                    o, r, terminated, truncated, info = envs[i].step(act[j])
+                    obs[i] = np.asarray(o, np.float32).reshape(-1)
+                    ret[i] += float(r)
+                    cost[i] += float(info.get("cost", 0.0))
+                    length[i] += 1
+                    active[i] = not (terminated or truncated)
+            rets.append(ret)
+            costs.append(cost)
+            lengths.append(length)
+    finally:
+        for env in pool:
+            env.close()
+    episodes_out = Episodes(np.concatenate(rets), np.concatenate(costs), np.concatenate(lengths))
+    return episodes_out, np.concatenate(starts)
+
+
 def score(task: TaskSpec, ep: Episodes, kappa: float) -> dict[str, float]:
     """Mean raw/normalized reward and cost of `ep`; cost normalized by `kappa`."""
     r, c = float(ep.returns.mean()), float(ep.costs.mean())

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
@@ -29,10 +30,25 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with open(tmp, "rb") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, final)
-    except BaseException:
+    except BaseException as err:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+        # Writers report a full disk in their own words (torch: "file write failed"); say it.
+        if isinstance(err, Exception) and free_bytes(final.parent) < FULL_DISK_BYTES:
+            raise OSError(errno.ENOSPC, "No space left on device (disk full)", str(final)) from err
         raise
+
+
+FULL_DISK_BYTES = 1 << 20  # under 1 MiB free, a failed write is taken to be a full disk
+
+
+def free_bytes(folder: Path) -> int:
+    """Bytes available to this user on `folder`'s file system."""
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return 1 << 62
+    return st.f_bavail * st.f_frsize
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -51,8 +67,8 @@ LOCK_FILE = ".cqdt.lock"
 
 
 @contextlib.contextmanager
-def folder_lock(folder: str | Path) -> Iterator[Path]:
-    """Hold an advisory lock (fcntl) on an output folder while a run writes into it.
+def file_lock(lock_file: str | Path, what: str) -> Iterator[None]:
+    """Hold an advisory lock (fcntl) on `lock_file` while a run writes `what`.
 
     A second writer is refused at once with a ConfigError naming the holder's PID, instead
     of two runs interleaving their checkpoints and metrics. The lock dies with its process
@@ -62,20 +78,43 @@ def folder_lock(folder: str | Path) -> Iterator[Path]:
 
     from cqdt.errors import ConfigError
 
-    path = Path(folder)
-    path.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    path = Path(lock_file)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
             raise ConfigError(
-                f"{path} is in use by another cqdt process (PID {holder}); wait for it to "
+                f"{what} is in use by another cqdt process (PID {holder}); wait for it to "
                 "finish or write to another folder"
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        yield path
+        yield
     finally:
         os.close(fd)  # closing the descriptor releases the lock
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path) -> Iterator[Path]:
+    """`file_lock` on an output folder; once held, orphan temp files of killed writes go."""
+    path = Path(folder)
+    with file_lock(path / LOCK_FILE, str(path)):
+        remove_orphan_temps(path)
+        yield path
+
+
+def remove_orphan_temps(folder: Path) -> list[Path]:
+    """Delete the temporary files `atomic_path` leaves when its process is killed mid-write.
+
+    Only safe while holding the folder's lock (no live writer can own one); returns them.
+    """
+    removed = []
+    for tmp in folder.glob(".*.tmp"):
+        if tmp.is_file():
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+                removed.append(tmp)
+    return removed

@@ -14,9 +14,19 @@ def resolve_device(device: str = "auto") -> Any:
     """Return a `torch.device`; "auto" picks CUDA when present, else CPU."""
     import torch
 
+    from cqdt.errors import ConfigError
+
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    try:
+        dev = torch.device(device)
+    except RuntimeError as err:
+        raise ConfigError(f"device {device!r} is not a torch device ({err})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r}: this machine has no CUDA GPU (use cpu or auto)")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ConfigError(f"device {device!r}: only {torch.cuda.device_count()} CUDA GPU(s)")
+    return dev
 
 
 def seed_everything(seed: int) -> None:

@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
 from cqdt.config import load_config, result_fields, save_config, to_dict
 from cqdt.data.tasks import TaskSpec
-from cqdt.errors import CheckpointError, ConfigError
+from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.evaluate import default_target_return, evaluate_targets
 from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
@@ -204,7 +204,10 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
     )
     with MetricsLogger(out) as metrics:
         while trainer.step_count < cfg.update_steps:
-            stats = trainer.step(batch_to_tensors(sampler.sample(cfg.batch_size), device))
+            try:
+                stats = trainer.step(batch_to_tensors(sampler.sample(cfg.batch_size), device))
+            except NonFiniteError as err:
+                raise NonFiniteError(f"{err}; {_last_good(ckpt)}") from None
             done = trainer.step_count
             bar.update(1)
             if done % cfg.log_every == 0 or done == cfg.update_steps:
@@ -217,6 +220,11 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
                     done, _eval_metrics(run_eval(model, cfg, data, device, cfg.eval_episodes))
                 )
             if done % every == 0 or done == cfg.update_steps:
+                bad = [n for n, p in model.named_parameters() if not bool(p.isfinite().all())]
+                if bad:
+                    raise NonFiniteError(
+                        f"update {done}: parameter {bad[0]} is not finite; {_last_good(ckpt)}"
+                    )
                 save_checkpoint(ckpt, trainer.state_dict(), sampler=sampler.state_dict(), **meta)
         bar.close()
         if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
@@ -243,6 +251,14 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
                 ),
             )
     return out
+
+
+def _last_good(ckpt: Path) -> str:
+    """Where a stopped run's last good state is, for the error message."""
+    if not ckpt.exists():
+        return "no checkpoint was written before it (check the data and the learning rate)"
+    step = load_checkpoint(ckpt)["trainer"]["step"]
+    return f"the last good checkpoint ({ckpt}, update {step}) is kept"
 
 
 def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[CDT, TrainConfig]:

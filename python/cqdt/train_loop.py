@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from cqdt.errors import NonFiniteError
 from cqdt.models.cdt import CDT, gaussian_terms
 from cqdt.presets import TrainConfig
 from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
@@ -147,6 +148,12 @@ class CDTTrainer:
         self.optim.zero_grad(set_to_none=True)
         loss.backward()  # type: ignore[no-untyped-call]
         grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
+        # One sync per step, before anything is updated: a NaN stops the run where it starts.
+        if not bool(torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)):
+            loss_value = float(loss.detach())
+            what = "train/loss" if not math.isfinite(loss_value) else "train/grad_norm"
+            value = loss_value if what == "train/loss" else float(grad_norm)
+            raise NonFiniteError(f"update {self.step_count + 1}: {what} is {value}")
         self.optim.step()
         temp_loss = self.log_temperature.exp() * (ent - self.target_entropy)
         self.temp_optim.zero_grad(set_to_none=True)

@@ -49,6 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of init, batches and noise")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument(
+        "--no-report",
+        action="store_true",
+        help="skip the calibration report written at the end when --task is given "
+        "(`cqdt critics report`)",
+    )
     group = parser.add_argument_group("CPQ options (override the preset)")
     add_dataclass_arguments(group, CPQConfig)  # type: ignore[arg-type]
 
@@ -93,4 +99,9 @@ def main(args: argparse.Namespace) -> int:
         quiet=args.quiet,
     )
     print(run_dir)
+    if task is not None and not args.no_report:
+        from cqdt.critics.report import format_report, write_critics_report
+
+        report, _, _ = write_critics_report(run_dir, dataset, task, seed=args.seed)
+        print(format_report(report))
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -78,10 +79,15 @@ def _demo(steps: int, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray, np.
 
 def _critics(path: Path, data: dict[str, np.ndarray], units: str) -> tuple[Any, Any]:
     if path.suffix == ".npz":
-        with np.load(path) as z:
-            if "q_r" not in z or "q_c" not in z:
-                raise ConfigError(f"{path}: expected arrays 'q_r' and 'q_c'")
-            return z["q_r"], z["q_c"]
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if "q_r" not in z or "q_c" not in z:
+                    raise ConfigError(f"{path}: expected arrays 'q_r' and 'q_c'")
+                return z["q_r"], z["q_c"]
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # not an npz
+            if isinstance(err, ConfigError):
+                raise
+            raise ConfigError(f"{path}: not a readable .npz of q_r, q_c ({err})") from None
     from cqdt.critics import CriticBank
 
     return CriticBank.load(path).evaluate(data, units=units)

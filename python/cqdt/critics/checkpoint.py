@@ -14,6 +14,7 @@ from typing import Any
 
 import torch
 
+from cqdt.checkpoint import verify_digest, with_digest
 from cqdt.config import result_fields
 from cqdt.critics.config import CPQConfig
 from cqdt.errors import CheckpointError
@@ -64,8 +65,9 @@ def meta_differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
 
 
 def save_checkpoint(run_dir: Path, state: dict[str, Any]) -> None:
+    """Write the run's state atomically, with a checksum `load_checkpoint` verifies."""
     with atomic_path(run_dir / CHECKPOINT) as tmp:
-        torch.save({"format_version": FORMAT_VERSION, **state}, tmp)
+        torch.save(with_digest({"format_version": FORMAT_VERSION, **state}), tmp)
 
 
 def load_checkpoint(run_dir: str | Path) -> dict[str, Any]:
@@ -82,4 +84,5 @@ def load_checkpoint(run_dir: str | Path) -> dict[str, Any]:
         raise CheckpointError(
             f"{path} has format version {got!r}; this cqdt reads version {FORMAT_VERSION}"
         )
+    verify_digest(state, path)
     return state

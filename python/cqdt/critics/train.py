@@ -30,7 +30,7 @@ from cqdt.critics.config import CPQConfig, validate_kappas
 from cqdt.critics.cpq import Batch, CPQModel, CPQOptimizers, cpq_step, vae_step
 from cqdt.critics.transitions import TRANSITION_KEYS, check_arrays, fingerprint
 from cqdt.critics.vae import calibrate_threshold
-from cqdt.errors import CheckpointError, ConfigError
+from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.io import folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.runtime import cpu_supports_bf16, keep_freed_memory, resolve_device, seed_everything
@@ -224,6 +224,7 @@ def _train(
                     batch = Batch(*(x[idx] for x in data))
                     metrics = cpq_step(model, opt, batch, gen, cfg, amp)
                 step += 1
+                _check_finite(metrics, step, run_dir)
                 bar.update(1)
                 if step % cfg.log_every == 0 or step == total:
                     logger.log(step, _scalars(metrics, kappa_t))
@@ -239,6 +240,19 @@ def _train(
     finally:
         bar.close()
     return run_dir
+
+
+def _check_finite(metrics: Mapping[str, torch.Tensor], step: int, run_dir: Path) -> None:
+    """Stop at the first update whose losses (or α) are NaN or infinite (one sync per step);
+    the checkpoint on disk predates it and is kept."""
+    flat = torch.cat([v.detach().float().reshape(-1) for v in metrics.values()])
+    if bool(torch.isfinite(flat).all()):
+        return
+    bad = next(k for k, v in metrics.items() if not bool(torch.isfinite(v).all()))
+    raise NonFiniteError(
+        f"CPQ update {step}: {bad} is not finite; {run_dir / 'checkpoint.pt'} (if any) is "
+        "the last good state"
+    )
 
 
 def _calibrate(model: CPQModel, data: Batch, cfg: CPQConfig, amp: bool) -> None:

@@ -26,8 +26,8 @@ from cqdt.data.dsrl import DSRL_KEYS, load_dsrl, save_dsrl
 from cqdt.data.filters import shape_like_dsrl
 from cqdt.data.tasks import TaskSpec, get_task, make_env
 from cqdt.data.trajectories import Dataset, concatenate
-from cqdt.errors import ConfigError
-from cqdt.io import atomic_path, atomic_write_text
+from cqdt.errors import ConfigError, CQDTError
+from cqdt.io import atomic_path, atomic_write_text, file_lock
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +136,14 @@ class _Run:
             shutil.rmtree(work)
         state_path = work / _STATE
         if state_path.is_file():
-            self.state = json.loads(state_path.read_text())
+            try:
+                self.state = json.loads(state_path.read_text())
+                self.state["identity"], self.state["chunks"], self.state["steps"]
+            except (json.JSONDecodeError, KeyError, TypeError) as err:
+                raise ConfigError(
+                    f"{work} is a broken work folder ({state_path.name}: {err!r}); pass --fresh "
+                    "to start the collection over"
+                ) from None
             if self.state["identity"] != identity:
                 raise ConfigError(
                     f"{work} holds a run started with {self.state['identity']}, not {identity}; "
@@ -189,7 +196,14 @@ class _Run:
         return state
 
     def dataset(self) -> Dataset:
-        parts = [load_dsrl(self.work / f"chunk_{i:06d}.hdf5") for i in range(self.state["chunks"])]
+        try:
+            parts = [
+                load_dsrl(self.work / f"chunk_{i:06d}.hdf5") for i in range(self.state["chunks"])
+            ]
+        except (CQDTError, OSError) as err:
+            raise ConfigError(
+                f"{self.work} is a broken work folder ({err}); pass --fresh to start over"
+            ) from None
         return concatenate(parts)
 
 
@@ -258,8 +272,6 @@ def collect(
     Resumes from `<out>.work/` when it exists (unless `fresh`). Returns a report with step
     counts, throughput and the filter's counts.
     """
-    from tqdm.auto import tqdm
-
     spec = get_task(cfg.task)
     if spec.schedule is None:
         raise ConfigError(f"task {spec.name} has no data-collection settings")
@@ -269,6 +281,30 @@ def collect(
     if cfg.budget_steps < 1 or cfg.chunk_steps < 1:
         raise ConfigError("budget_steps and chunk_steps must be >= 1")
     out = Path(out)
+    lock = out.with_name(out.name + ".lock")
+    with file_lock(lock, str(out)):
+        report = _collect(
+            cfg, spec, method, out, fresh=fresh, keep_work=keep_work, progress=progress
+        )
+    lock.unlink(missing_ok=True)
+    return report
+
+
+def _collect(
+    cfg: CollectConfig,
+    spec: TaskSpec,
+    method: str,
+    out: Path,
+    *,
+    fresh: bool,
+    keep_work: bool,
+    progress: bool,
+) -> dict[str, Any]:
+    from tqdm.auto import tqdm
+
+    schedule = spec.schedule
+    if schedule is None:  # checked by collect(); says so to the type checker
+        raise ConfigError(f"task {spec.name} has no data-collection settings")
     run = _Run(out.with_name(out.name + ".work"), cfg, method, fresh)
     env = make_env(spec, cfg.seed)
     agent = None
@@ -305,7 +341,7 @@ def collect(
             bar.update(len(ep["rewards"]))
         policy = None
         if agent is not None:
-            last_limit = spec.schedule.cost_limit(run.state["steps"] / cfg.budget_steps)
+            last_limit = schedule.cost_limit(run.state["steps"] / cfg.budget_steps)
             stats = agent.update(ppo_batch(episodes), last_limit)
             bar.set_postfix(
                 limit=f"{last_limit:.0f}",
@@ -319,7 +355,7 @@ def collect(
     elapsed = time.perf_counter() - t0
     data = run.dataset()
     max_cost = spec.max_cost if cfg.max_cost is None else cfg.max_cost
-    capacity = spec.schedule.capacity if cfg.max_trajectories is None else cfg.max_trajectories
+    capacity = schedule.capacity if cfg.max_trajectories is None else cfg.max_trajectories
     shaped, report = shape_like_dsrl(
         data, max_cost=max_cost, capacity=capacity or None, seed=cfg.seed
     )

@@ -69,13 +69,15 @@ def _attempt(job: dict[str, Any]) -> None:
 
         train(cfg, quiet=True)
         return
-    from cqdt.data.tasks import get_task
+    from cqdt.critics.report import REPORT_JSON, write_critics_report
     from cqdt.pipeline import load_dataset, train_critics
 
-    _, dataset = load_dataset(cfg)
-    train_critics(
-        cfg, get_task(cfg.task), dataset, Path(job["dir"]), seed=job["critics_seed"], quiet=True
+    task, dataset = load_dataset(cfg)
+    folder = train_critics(
+        cfg, task, dataset, Path(job["dir"]), seed=job["critics_seed"], quiet=True
     )
+    if not (folder / REPORT_JSON).exists():  # the bank's calibration, once
+        write_critics_report(folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs)
 
 
 def run_job(job: dict[str, Any]) -> dict[str, Any]:

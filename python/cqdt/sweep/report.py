@@ -282,6 +282,29 @@ def render(results: Sequence[RunResult]) -> tuple[str, list[dict[str, Any]], lis
     return "\n\n".join(parts) + "\n", _summary_rows(summaries), targets
 
 
+def critics_section(folder: str | Path) -> str:
+    """A table of the sweep's critic banks from their critics_report.json (empty if none)."""
+    lines = []
+    for path in sorted(Path(folder).rglob("critics_report.json")):
+        rep = json.loads(path.read_text())
+        d = rep["dataset"]["horizon"]
+        errors = ", ".join(f"{row['horizon']['cost_error']:+.0%}" for row in rep["policy"])
+        met = ", ".join(k for k, v in rep["targets"].items() if v) or "none"
+        lines.append(
+            f"| {path.parent.name} | {d['relabeled_share']:.1%} ({d['relabeled_steps']} steps) "
+            f"| {d['selection_error'][0]:.1f} | {d['negative_q_c_share']:.1%} "
+            f"| {d['monotone_share']:.0%} | {errors} | {met} |"
+        )
+    if not lines:
+        return ""
+    head = (
+        "## Critic banks (`cqdt critics report`, horizon units)\n\n"
+        "| Bank | Relabeled trajectories | κ-selection error | Q_c < 0 | Q_c monotone in κ "
+        "| Policy cost error per κ | Targets met |\n|---|---|---|---|---|---|---|"
+    )
+    return head + "\n" + "\n".join(lines) + "\n"
+
+
 def write_report(
     folder: str | Path, out: str | Path | None = None, plots: bool = True
 ) -> list[Path]:
@@ -294,7 +317,7 @@ def write_report(
     markdown, table, targets = render(results)
     written = []
     for name, text in (
-        ("report.md", "# Sweep report\n\n" + markdown),
+        ("report.md", "# Sweep report\n\n" + markdown + "\n" + critics_section(folder)),
         ("table.csv", _csv(table)),
         ("targets.csv", _csv(targets)),
     ):
