@@ -76,6 +76,12 @@ def test_other_version_and_other_dataset_are_refused(run, tmp_path) -> None:  # 
     other = dict(data, rewards=data["rewards"] + 1)
     with pytest.raises(CheckpointError, match="dataset_fingerprint"):
         train_cpq(other, [2.0, 5.0, 9.0], tiny_config(), out, episode_len=6, quiet=True)
+    middle = data["observations"].copy()  # one observation in the middle: the old
+    middle[len(middle) // 2] += 1.0  # checksum (first/last rows only) missed this
+    with pytest.raises(CheckpointError, match="dataset_fingerprint"):
+        train_cpq(
+            dict(data, observations=middle), [2.0, 5.0, 9.0], tiny_config(), out, episode_len=6
+        )
     with pytest.raises(CheckpointError, match="not a CPQ run"):
         CriticBank.load(tmp_path / "nothing")
 

@@ -186,3 +186,35 @@ def test_a_full_disk_during_a_checkpoint_says_disk_full(
         save_checkpoint(tmp_path / CHECKPOINT, {"step": 1})
     assert err.value.errno == errno.ENOSPC and err.value.filename == str(tmp_path / CHECKPOINT)
     assert list(tmp_path.iterdir()) == []  # no partial file, no orphan
+
+
+def test_resume_keys_on_the_data_not_on_how_paths_are_spelled(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import shutil
+
+    from cqdt.data import toy
+    from cqdt.data.dsrl import save_dsrl
+
+    data = toy.generate_toy_dataset()
+    save_dsrl(tmp_path / "toy.hdf5", data)
+    opts = {**OPTIONS, "update_steps": 4, "checkpoint_every": 2}
+    first = preset("toy", out=str(tmp_path / "run"), dataset=str(tmp_path / "toy.hdf5"), **opts)
+    train(first, quiet=True, final_eval=False)
+    monkeypatch.chdir(tmp_path)
+    # a trailing slash, a relative dataset path, then the whole folder moved: one run
+    train(preset("toy", out="run/", dataset="toy.hdf5", **opts), quiet=True, final_eval=False)
+    shutil.move(tmp_path / "run", tmp_path / "moved")
+    shutil.copy(tmp_path / "toy.hdf5", tmp_path / "copy.hdf5")
+    done = train(
+        preset("toy", out="moved", dataset="copy.hdf5", **opts),
+        quiet=True,
+        final_eval=False,
+    )
+    assert load_checkpoint(done / CHECKPOINT)["trainer"]["step"] == 4
+    # the same path with other content (one reward in the middle) is refused
+    data["rewards"] = data["rewards"].copy()
+    data["rewards"][len(data["rewards"]) // 2] += 1.0
+    save_dsrl(tmp_path / "copy.hdf5", data)
+    with pytest.raises(ConfigError, match="was trained on other data"):
+        train(preset("toy", out="moved", dataset="copy.hdf5", **opts), quiet=True)

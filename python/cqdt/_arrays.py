@@ -3,6 +3,7 @@ with errors that name the field. Inputs are never modified."""
 
 from __future__ import annotations
 
+import operator
 from typing import Any
 
 import numpy as np
@@ -18,11 +19,35 @@ def _cast(name: str, value: Any, dtype: npt.DTypeLike) -> np.ndarray:
     if arr.dtype == object or arr.dtype.kind in "USVM":
         raise InvalidDatasetError(f"{name}: dtype {arr.dtype} cannot be cast to {np.dtype(dtype)}")
     if np.dtype(dtype) == np.bool_ and arr.dtype != np.bool_:
-        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-            bad = int(np.flatnonzero(~np.isfinite(arr.reshape(-1)))[0])
-            raise InvalidDatasetError(f"{name}: non-finite flag at index {bad}")
+        # 0/1 only, as the file loader demands: 0.5 is not a flag, and != 0 would say True
+        bad = np.flatnonzero(~((arr == 0) | (arr == 1)).reshape(-1))
+        if bad.size:
+            value = arr.reshape(-1)[bad[0]].item()
+            raise InvalidDatasetError(
+                f"{name}: flag {value!r} at index {int(bad[0])} is not 0 or 1"
+            )
         return np.ascontiguousarray(arr != 0)
+    if np.dtype(dtype).kind in "iu" and arr.dtype.kind in "fc":
+        flat = arr.reshape(-1)
+        bad = np.flatnonzero(~np.isfinite(flat) | (flat != np.round(flat)))
+        if bad.size:
+            raise InvalidDatasetError(
+                f"{name}: {flat[bad[0]].item()!r} at index {int(bad[0])} is not an integer"
+            )
     return np.ascontiguousarray(arr, dtype=dtype)
+
+
+def integer(name: str, value: Any, minimum: int | None = None) -> int:
+    """`value` as an int, refusing floats (2.5 would silently become 2) and bools."""
+    if isinstance(value, bool | np.bool_):
+        raise InvalidDatasetError(f"{name}: must be an integer, got {value!r}")
+    try:
+        out = operator.index(value)
+    except TypeError:
+        raise InvalidDatasetError(f"{name}: must be an integer, got {value!r}") from None
+    if minimum is not None and out < minimum:
+        raise InvalidDatasetError(f"{name}: must be >= {minimum}, got {out}")
+    return out
 
 
 def _squeeze_column(name: str, arr: np.ndarray) -> np.ndarray:
@@ -81,6 +106,4 @@ def threads(num_threads: int | None) -> int:
 
     if num_threads is None:
         return default_num_threads()
-    if num_threads < 1:
-        raise InvalidDatasetError(f"num_threads: must be >= 1, got {num_threads}")
-    return int(num_threads)
+    return integer("num_threads", num_threads, minimum=1)

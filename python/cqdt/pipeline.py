@@ -44,6 +44,7 @@ class TrainingData:
     relabeled: Any
     critics_dir: Path | None
     stats: dict[str, Any]
+    data_hash: str = ""  # content hash of `dataset` (what a resume must find again)
 
 
 def packaged_dataset(name: str) -> Path:
@@ -188,8 +189,15 @@ def pf_options(task: TaskSpec, method: str) -> dict[str, float] | None:
     }
 
 
-def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData:
-    """Build the relabeled dataset for `cfg.algo` (critics are written under `out/critics`)."""
+def prepare(
+    cfg: TrainConfig, out: Path, *, quiet: bool = False, expect_hash: str | None = None
+) -> TrainingData:
+    """Build the relabeled dataset for `cfg.algo` (critics are written under `out/critics`).
+
+    `expect_hash`: the content hash a resumed run recorded; other data are refused before
+    any critic training.
+    """
+    from cqdt.data.fingerprint import content_hash
     from cqdt.relabel import episode_offsets, relabel_dataset
 
     if cfg.algo not in RELABEL_MODE:
@@ -197,6 +205,12 @@ def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData
     if cfg.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
     task, dataset = load_dataset(cfg)
+    data_hash = content_hash(dataset)
+    if expect_hash is not None and data_hash != expect_hash:
+        raise ConfigError(
+            f"{out} was trained on other data (content hash {expect_hash}, this dataset "
+            f"{data_hash}); use another --out, or the dataset it started with"
+        )
     # Cheap checks first: a trajectory or a context longer than the task's episode would
     # overflow the timestep table, and must fail before minutes of critic training.
     lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))
@@ -230,7 +244,7 @@ def prepare(cfg: TrainConfig, out: Path, *, quiet: bool = False) -> TrainingData
     )
     stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}
     log.info("relabel %s/%s: %s", mode, method, stats)
-    return TrainingData(task, dataset, relabeled, critics_dir, stats)
+    return TrainingData(task, dataset, relabeled, critics_dir, stats, data_hash)
 
 
 def make_sampler(data: TrainingData, cfg: TrainConfig, seed: int) -> Any:

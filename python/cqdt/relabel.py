@@ -15,7 +15,7 @@ from typing import Any, Literal
 import numpy as np
 
 from cqdt import _relabel
-from cqdt._arrays import check_finite, matrix, threads, vector
+from cqdt._arrays import check_finite, integer, matrix, threads, vector
 from cqdt.errors import InvalidDatasetError
 from cqdt.relabeled import KIND_AUGMENTED, KIND_ORIGINAL, KIND_RELABELED, RelabeledDataset
 
@@ -142,16 +142,15 @@ def consistent_windows(
     aligned and followed by zero pads with mask 0. Its last valid entry is the label at
     s+n−1; earlier entries are rebuilt backwards, R[i] = r[i] + R[i+1] (same for C).
     """
-    if int(K) < 1:
-        raise InvalidDatasetError(f"K (context length): must be >= 1, got {K}")
+    K = integer("K (context length)", K, minimum=1)
     r = vector("rewards", rewards, np.float32)
     n = r.shape[0]
     c = vector("costs", costs, np.float32, n)
     rt = vector("rtg", rtg, np.float32, n)
     ct = vector("ctg", ctg, np.float32, n)
     o = vector("offsets", offsets, np.int64)
-    s = np.ascontiguousarray(np.atleast_1d(np.asarray(starts)).astype(np.int64).ravel())
-    return _relabel.consistent_windows(r, c, rt, ct, o, s, int(K), threads(num_threads))
+    s = vector("starts", np.atleast_1d(np.asarray(starts)).ravel(), np.int64)
+    return _relabel.consistent_windows(r, c, rt, ct, o, s, K, threads(num_threads))
 
 
 def _critic_matrix(name: str, q: Any, n_total: int, n_kept: int) -> np.ndarray:
@@ -242,6 +241,9 @@ def relabel_dataset(
         rtg_labels, ctg_labels, kappa, changed = _relabel.label_trajectories(
             rewards, costs, qr, qc, offsets, mode, nt
         )
+    # Finite rewards can still sum past float32's range: such labels would be inf.
+    check_finite("rewards (a trajectory's suffix sum overflows float32)", rtg_labels, nt)
+    check_finite("costs (a trajectory's suffix sum overflows float32)", ctg_labels, nt)
     rows = [_rows(np.arange(n_raw), starts, KIND_ORIGINAL, np.full(n_raw, -1))]
     if mode != "none":
         keep = np.ones(n_raw, bool) if keep_unchanged else changed > 0
@@ -315,7 +317,9 @@ def _augment(
     if method == "paper":
         if options:
             raise InvalidDatasetError("pf_options: only used with pf_method='osrl'")
-        count = round(0.2 * ret.shape[0]) if n_samples is None else int(n_samples)
+        count = (
+            round(0.2 * ret.shape[0]) if n_samples is None else integer("pf_samples", n_samples, 0)
+        )
         if count < 0:
             raise InvalidDatasetError(f"pf_samples: must be >= 0, got {count}")
         src, tr, tc = _relabel.augment_paper(ret, cost, count, int(seed) & (2**64 - 1), nt)

@@ -13,7 +13,7 @@ from typing import Any, Literal
 import numpy as np
 
 from cqdt import _relabel
-from cqdt._arrays import threads, vector
+from cqdt._arrays import integer, threads, vector
 from cqdt.errors import InvalidDatasetError
 from cqdt.relabeled import RelabeledDataset
 
@@ -37,7 +37,14 @@ def trajectory_weights(
         raise InvalidDatasetError(
             f"weights: expected None, 'cost_linear', 'cost_inverse' or an array, got {weights!r}"
         )
-    return vector("weights", weights, np.float64, data.n_traj)
+    w = vector("weights", weights, np.float64, data.n_traj)
+    with np.errstate(over="ignore"):  # an overflowing sum is what is being checked
+        total = w.sum()
+    if not (np.isfinite(w).all() and (w >= 0).all() and np.isfinite(total)):
+        raise InvalidDatasetError(
+            "weights: must be finite, >= 0, and sum to a finite number (scale them down)"
+        )
+    return w
 
 
 class SequenceSampler:
@@ -61,13 +68,12 @@ class SequenceSampler:
         cost_offset: float = 70.0,
         num_threads: int | None = None,
     ) -> None:
-        if int(context_len) < 1:
-            raise InvalidDatasetError(f"context_len (K): must be >= 1, got {context_len}")
+        context_len = integer("context_len (K)", context_len, minimum=1)
         if window not in ("full", "osrl"):
             raise InvalidDatasetError(f"window: expected 'full' or 'osrl', got {window!r}")
         self.data = data
         self.context_len = int(context_len)
-        self.seed = int(seed) & (2**64 - 1)
+        self.seed = integer("seed", seed) & (2**64 - 1)
         self.window = window
         self.num_threads = threads(num_threads)
         self._arrays: dict[str, Any] = data.sampler_arrays()
@@ -83,7 +89,7 @@ class SequenceSampler:
 
         Uninitialised (`np.empty`): the Rust gather writes every element, padding included,
         so a fresh batch costs no zero-fill pass either."""
-        b, k = int(batch_size), self.context_len
+        b, k = integer("batch_size", batch_size, minimum=1), self.context_len
         f32 = np.float32
         return {
             "states": np.empty((b, k, self.data.obs_dim), f32),
@@ -109,11 +115,11 @@ class SequenceSampler:
         self, batch_index: int, batch_size: int, out: dict[str, np.ndarray] | None = None
     ) -> dict[str, np.ndarray]:
         """Batch number `batch_index` (random access; does not move the position)."""
-        if int(batch_size) < 1:
-            raise InvalidDatasetError(f"batch_size: must be >= 1, got {batch_size}")
+        batch_size = integer("batch_size", batch_size, minimum=1)
+        batch_index = integer("batch_index", batch_index, minimum=0)
         if out is None:
             out = self.buffers(batch_size)
-        elif out["mask"].shape[0] != int(batch_size):
+        elif out["mask"].shape[0] != batch_size:
             raise InvalidDatasetError(
                 f"out: buffers hold {out['mask'].shape[0]} windows, asked for {batch_size}"
             )
@@ -123,7 +129,7 @@ class SequenceSampler:
             self.context_len,
             self.window == "full",
             self.seed,
-            int(batch_index),
+            batch_index,
             out,
             self.num_threads,
         )

@@ -81,9 +81,23 @@ def parse_labels(labels: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
+# Where a run lives and what it reads are compared by meaning, not spelling: the folder is
+# the run itself (it may move), the dataset by its content hash (DATA_KEY), the critics by
+# resolved path.
+LOCATION_FIELDS = ("out", "dataset")
+DATA_KEY = "dataset.json"
+
+
+def _comparable(values: dict[str, Any]) -> dict[str, Any]:
+    out = {k: v for k, v in result_fields(TrainConfig, values).items() if k not in LOCATION_FIELDS}
+    if out.get("critics_dir"):
+        out["critics_dir"] = str(Path(out["critics_dir"]).resolve())
+    return out
+
+
 def _check_same_config(cfg: TrainConfig, out: Path) -> None:
-    saved = result_fields(TrainConfig, to_dict(load_config(TrainConfig, out / CONFIG)))
-    current = result_fields(TrainConfig, to_dict(cfg))
+    saved = _comparable(to_dict(load_config(TrainConfig, out / CONFIG)))
+    current = _comparable(to_dict(cfg))
     if saved != current:
         diff = sorted(k for k, v in current.items() if saved.get(k) != v)
         raise ConfigError(
@@ -168,16 +182,29 @@ def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> 
 
 
 def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
+    expect_hash = None
     if (out / CONFIG).exists():
         _check_same_config(cfg, out)
+        if (out / DATA_KEY).exists():  # runs from before the hash key compare by config only
+            expect_hash = json.loads((out / DATA_KEY).read_text()).get("content_hash")
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     device = resolve_device(cfg.device)
     seed_everything(cfg.seed)
-    data = prepare(cfg, out, quiet=quiet)
+    data = prepare(cfg, out, quiet=quiet, expect_hash=expect_hash)
     # Only a run that really started claims its folder: a start that failed on bad input
     # must not make the corrected retry look like a "different config".
     save_config(cfg, out / CONFIG)
+    atomic_write_text(
+        out / DATA_KEY,
+        json.dumps(
+            {
+                "content_hash": data.data_hash,
+                "path": cfg.dataset and str(Path(cfg.dataset).resolve()),
+            }
+        )
+        + "\n",
+    )
     atomic_write_text(out / "relabel_stats.json", json.dumps(data.stats, indent=2, default=str))
     seed_everything(cfg.seed)  # the model init must not depend on what the critics consumed
     model = build_model(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)

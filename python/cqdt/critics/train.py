@@ -28,7 +28,12 @@ from cqdt.critics.checkpoint import (
 )
 from cqdt.critics.config import CPQConfig, validate_kappas
 from cqdt.critics.cpq import Batch, CPQModel, CPQOptimizers, cpq_step, vae_step
-from cqdt.critics.transitions import TRANSITION_KEYS, check_arrays, fingerprint
+from cqdt.critics.transitions import (
+    TRANSITION_KEYS,
+    check_arrays,
+    fingerprint,
+    legacy_fingerprint,
+)
 from cqdt.critics.vae import calibrate_threshold
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.io import folder_lock
@@ -167,7 +172,10 @@ def _train(
     meta = _run_meta(arrays, kappa_t, cfg, int(episode_len), int(seed))
     state = None
     if (run_dir / "run.json").exists():
-        diffs = meta_differences(read_run_meta(run_dir), meta)
+        old = read_run_meta(run_dir)
+        if len(str(old.get("dataset_fingerprint"))) == 8:  # a run from before full hashing
+            meta = {**meta, "dataset_fingerprint": legacy_fingerprint(arrays)}
+        diffs = meta_differences(old, meta)
         if diffs:
             raise CheckpointError(
                 f"{run_dir} holds a run with different {', '.join(diffs)}; use a new --out"

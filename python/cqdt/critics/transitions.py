@@ -76,8 +76,16 @@ def check_dims(arrays: Mapping[str, np.ndarray], obs_dim: int, act_dim: int, wha
 
 
 def fingerprint(arrays: Mapping[str, np.ndarray]) -> str:
-    """A cheap content checksum (CRC32 of rewards, costs, flags and the first/last rows), so a
-    resumed run can refuse a different dataset."""
+    """The content hash of every transition array (all rows), so a resumed run refuses a
+    dataset that changed anywhere (`cqdt.data.fingerprint`)."""
+    from cqdt.data.fingerprint import content_hash
+
+    return content_hash(arrays)
+
+
+def legacy_fingerprint(arrays: Mapping[str, np.ndarray]) -> str:
+    """The checksum of runs made before `fingerprint` hashed everything (CRC32 of rewards,
+    costs, flags and the first/last rows); kept so that those runs still resume."""
     crc = 0
     for key in ("rewards", "costs", "terminals", "timeouts"):
         crc = zlib.crc32(arrays[key].tobytes(), crc)
