@@ -244,3 +244,35 @@ def test_find_official_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> 
         dsrl.resolve_dataset("AntRun")
     with pytest.raises(FileNotFoundError, match="nor a task name"):
         dsrl.resolve_dataset(tmp_path / "nothing.hdf5")
+
+
+def test_a_tiny_file_declaring_a_billion_rows_is_refused_unread(tmp_path: Path) -> None:
+    import h5py
+
+    path = tmp_path / "huge.hdf5"
+    n = 10**9
+    with h5py.File(path, "w") as fh:  # chunked, never written: only fill value on disk
+        for key, shape, dtype in (
+            ("observations", (n, 8), "f4"),
+            ("next_observations", (n, 8), "f4"),
+            ("actions", (n, 2), "f4"),
+            ("rewards", (n,), "f4"),
+            ("costs", (n,), "f4"),
+            ("terminals", (n,), "?"),
+            ("timeouts", (n,), "?"),
+        ):
+            fh.create_dataset(key, shape=shape, dtype=dtype, chunks=True)
+    assert path.stat().st_size < 100_000
+    with pytest.raises(dsrl.InvalidDatasetError, match="declares shape .* refusing to read"):
+        dsrl.load_dsrl(path)
+
+
+def test_keys_declaring_different_row_counts_are_refused_unread(tmp_path: Path) -> None:
+    import h5py
+
+    path = tmp_path / "ragged.hdf5"
+    with h5py.File(path, "w") as fh:
+        fh.create_dataset("rewards", data=np.zeros(5, np.float32))
+        fh.create_dataset("costs", data=np.zeros(7, np.float32))
+    with pytest.raises(dsrl.InvalidDatasetError, match="different row counts"):
+        dsrl.load_dsrl(path)

@@ -83,7 +83,8 @@ def main(args: argparse.Namespace) -> int:
     kappas = args.kappas if args.kappas is not None else (task.cpq_kappas if task else None)
     if kappas is None:
         raise ConfigError("give --kappas, or --task to use its Table 4 cost-limit list")
-    dataset = load_dsrl(args.dataset)
+    dims = {"obs_dim": task.obs_dim, "act_dim": task.act_dim} if task else {}
+    dataset = load_dsrl(args.dataset, **dims)  # a file of another task fails here, not later
     episode_len = args.episode_len or (task.episode_len if task else _longest_trajectory(dataset))
     log.info(
         "CPQ for kappas %s, T = %d, config %s", list(kappas), episode_len, dataclasses.asdict(cfg)

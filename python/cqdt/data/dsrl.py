@@ -141,6 +141,27 @@ def validate_dsrl(
         )
 
 
+DECLARED_LIMIT = 256 << 20  # bytes a dataset may declare before its storage is checked
+EXPANSION_LIMIT = 1000  # declared / stored bytes beyond which a file is refused unread
+
+
+def _check_declared_sizes(path: Path, datasets: dict[str, Any]) -> None:
+    """Check what the file declares before reading any of it: the DSRL keys must agree on
+    the number of rows, and no dataset may declare vastly more bytes than it stores (a
+    3 KB file can declare 10^9 rows of fill value, and reading it would exhaust memory)."""
+    rows = {k: datasets[k].shape[0] for k in DSRL_KEYS if k in datasets and datasets[k].shape}
+    if len(set(rows.values())) > 1:
+        raise InvalidDatasetError(f"{path}: the DSRL keys declare different row counts {rows}")
+    for name, ds in datasets.items():
+        declared = int(ds.size) * int(ds.dtype.itemsize)
+        stored = int(ds.id.get_storage_size())
+        if declared > DECLARED_LIMIT and declared > EXPANSION_LIMIT * max(stored, 1):
+            raise InvalidDatasetError(
+                f"{path}: {name} declares shape {ds.shape} ({declared} bytes) but stores "
+                f"{stored} bytes; refusing to read it"
+            )
+
+
 def load_dsrl(
     path: str | os.PathLike[str], *, obs_dim: int | None = None, act_dim: int | None = None
 ) -> dict[str, np.ndarray]:
@@ -160,6 +181,7 @@ def load_dsrl(
             fh.visititems(
                 lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) else None
             )
+            _check_declared_sizes(p, {name: fh[name] for name in names})
             for name in names:
                 ds = fh[name]
                 data[name] = ds[()] if ds.shape == () else ds[:]
