@@ -59,3 +59,15 @@ def test_weights_that_overflow_are_refused() -> None:
     rel = cqdt.relabel_dataset(_data(), mode="none", pf_method="none")
     with pytest.raises(InvalidDatasetError, match="weights"):
         cqdt.SequenceSampler(rel, 4, seed=0, weights=np.full(rel.n_traj, 1e308))
+
+
+def test_writes_into_the_table_after_a_sampler_is_built_cannot_reach_it() -> None:
+    rel = cqdt.relabel_dataset(_data(), mode="none", pf_method="none")
+    sampler = cqdt.SequenceSampler(rel, 4, seed=0)
+    before = sampler.sample_at(0, 16)
+    rel.source[:] = 10**9  # would be out of bounds
+    rel.label_start[:] = -5
+    rel.offsets[1:] = 0  # would be garbage windows
+    after = sampler.sample_at(0, 16)
+    for key in before:
+        np.testing.assert_array_equal(before[key], after[key])

@@ -77,6 +77,13 @@ class SequenceSampler:
         self.window = window
         self.num_threads = threads(num_threads)
         self._arrays: dict[str, Any] = data.sampler_arrays()
+        # The index arrays are the sampler's own (small: one entry per trajectory), frozen
+        # and validated once: a later write into `data.source` or `data.offsets` cannot
+        # send the Rust gather out of bounds, nor change what this sampler draws.
+        for key in ("offsets", "source", "label_start"):
+            own = np.array(self._arrays[key], copy=True)
+            own.flags.writeable = False
+            self._arrays[key] = own
         _relabel.validate_sampler(self._arrays)
         w = trajectory_weights(data, weights, cost_offset=cost_offset)
         self._cdf = None if w is None else _relabel.build_cdf(np.ascontiguousarray(w))
