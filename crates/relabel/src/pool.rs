@@ -11,12 +11,21 @@ fn pools() -> &'static Mutex<HashMap<usize, Arc<ThreadPool>>> {
     POOLS.get_or_init(|| Mutex::new(HashMap::new()))
 }
 
-/// Run `f` inside a pool of `num_threads` workers (0 = rayon's global pool).
-/// Pools are created once per size and reused.
+/// The largest pool built: four workers per core (at least 8). Results never depend on
+/// the pool size, so a larger request (2^40 threads, say) is served by this many instead
+/// of exhausting the process.
+pub fn max_threads() -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (4 * cores).max(8)
+}
+
+/// Run `f` inside a pool of `num_threads` workers (0 = rayon's global pool), at most
+/// `max_threads()`. Pools are created once per size and reused.
 pub fn install<R: Send>(num_threads: usize, f: impl FnOnce() -> R + Send) -> R {
     if num_threads == 0 {
         return f();
     }
+    let num_threads = num_threads.min(max_threads());
     let pool = {
         let mut map = pools().lock().unwrap_or_else(|p| p.into_inner());
         map.entry(num_threads)

@@ -283,6 +283,9 @@ pub fn sample_batch(
     out: Batch<'_>,
 ) -> Result<()> {
     check_k(k)?;
+    // Cheap (one pass over the trajectory table, not the steps), and what makes the gather
+    // safe whoever calls it: no index below can leave its array.
+    validate(steps, table)?;
     let (s_dim, a_dim) = (steps.obs_dim, steps.act_dim);
     let bsz = out.mask.len() / k;
     check_len("states buffer", bsz * k * s_dim, out.states.len())?;

@@ -1,6 +1,7 @@
 //! Bindings of the CDT trainer's kernels: fused dropout, attention softmax and LayerNorm on
 //! flat float32 or bf16 arrays, and the switch to torch's OpenMP team.
 
+use numpy::PyArrayMethods;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -25,20 +26,64 @@ fn dtype_error(name: &str) -> PyErr {
     ))
 }
 
+/// A read-only borrow that errors (instead of panicking) when `a` is being written by
+/// another argument of the same call.
+fn ro<'py, T: numpy::Element>(
+    a: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<Option<numpy::PyReadonlyArray1<'py, T>>> {
+    let Ok(arr) = a.cast::<numpy::PyArray1<T>>() else {
+        return Ok(None);
+    };
+    arr.try_readonly().map(Some).map_err(|e| {
+        PyValueError::new_err(format!("{name}: shared with a buffer being written ({e})"))
+    })
+}
+
+/// A writable borrow that errors (instead of panicking) on a read-only array or one that
+/// another argument of the same call already borrows.
+fn rw<'py, T: numpy::Element>(
+    a: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<Option<numpy::PyReadwriteArray1<'py, T>>> {
+    let Ok(arr) = a.cast::<numpy::PyArray1<T>>() else {
+        return Ok(None);
+    };
+    arr.try_readwrite().map(Some).map_err(|e| {
+        PyValueError::new_err(format!(
+            "{name}: not writable, or shared with another argument ({e})"
+        ))
+    })
+}
+
+/// A 1-D float32 array argument, read-only.
+fn ro_f32<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<numpy::PyReadonlyArray1<'py, f32>> {
+    ro(a, name)?
+        .ok_or_else(|| PyValueError::new_err(format!("{name}: expected a 1-D float32 array")))
+}
+
+/// A 1-D float32 array argument, written.
+fn rw_f32<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<numpy::PyReadwriteArray1<'py, f32>> {
+    rw(a, name)?
+        .ok_or_else(|| PyValueError::new_err(format!("{name}: expected a 1-D float32 array")))
+}
+
 fn flat<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<Flat<'py>> {
-    if let Ok(v) = a.extract() {
+    if let Some(v) = ro::<f32>(a, name)? {
         return Ok(Flat::F32(v));
     }
-    a.extract().map(Flat::Bf16).map_err(|_| dtype_error(name))
+    ro::<i16>(a, name)?
+        .map(Flat::Bf16)
+        .ok_or_else(|| dtype_error(name))
 }
 
 fn flat_mut<'py>(a: &Bound<'py, PyAny>, name: &str) -> PyResult<FlatMut<'py>> {
-    if let Ok(v) = a.extract() {
+    if let Some(v) = rw::<f32>(a, name)? {
         return Ok(FlatMut::F32(v));
     }
-    a.extract()
+    rw::<i16>(a, name)?
         .map(FlatMut::Bf16)
-        .map_err(|_| dtype_error(name))
+        .ok_or_else(|| dtype_error(name))
 }
 
 fn as_bf16(v: &[i16]) -> &[Bf16] {
@@ -66,12 +111,13 @@ pub(super) fn dropout_apply<'py>(
     out: Bound<'py, PyAny>,
     p: f64,
     seed: u64,
-    residual: Option<numpy::PyReadonlyArray1<'py, f32>>,
+    residual: Option<Bound<'py, PyAny>>,
     num_threads: usize,
 ) -> PyResult<()> {
     use crate::masks::{dropout, dropout_add};
     let inp = flat(&input, "input")?;
     let mut dst = flat_mut(&out, "out")?;
+    let residual = residual.map(|r| ro_f32(&r, "residual")).transpose()?;
     let result = match (&inp, &mut dst, &residual) {
         (Flat::F32(i), FlatMut::F32(o), None) => {
             let (i, o) = (
@@ -125,13 +171,14 @@ pub(super) fn dropout_apply<'py>(
 pub(super) fn softmax_dropout<'py>(
     py: Python<'py>,
     scores: Bound<'py, PyAny>,
-    mut probs: numpy::PyReadwriteArray1<'py, f32>,
+    probs: Bound<'py, PyAny>,
     n: usize,
     p: f64,
     seed: u64,
     num_threads: usize,
 ) -> PyResult<()> {
     use crate::softmax::softmax_dropout as fused;
+    let mut probs = rw_f32(&probs, "probs")?;
     let pr = contiguous(probs.as_slice_mut(), "probs")?;
     let result = match flat_mut(&scores, "scores")? {
         FlatMut::F32(mut s) => {
@@ -154,7 +201,7 @@ pub(super) fn softmax_dropout<'py>(
 pub(super) fn softmax_dropout_backward<'py>(
     py: Python<'py>,
     grad: Bound<'py, PyAny>,
-    probs: numpy::PyReadonlyArray1<'py, f32>,
+    probs: Bound<'py, PyAny>,
     out: Bound<'py, PyAny>,
     n: usize,
     p: f64,
@@ -162,6 +209,7 @@ pub(super) fn softmax_dropout_backward<'py>(
     num_threads: usize,
 ) -> PyResult<()> {
     use crate::softmax::softmax_dropout_backward as fused;
+    let probs = ro_f32(&probs, "probs")?;
     let pr = contiguous(probs.as_slice(), "probs")?;
     let g = flat(&grad, "grad")?;
     let mut dst = flat_mut(&out, "out")?;
@@ -233,17 +281,23 @@ pub(super) fn uses_openmp_team() -> bool {
 #[allow(clippy::too_many_arguments)]
 pub(super) fn layer_norm<'py>(
     py: Python<'py>,
-    x: numpy::PyReadonlyArray1<'py, f32>,
+    x: Bound<'py, PyAny>,
     d: usize,
-    gamma: numpy::PyReadonlyArray1<'py, f32>,
-    beta: numpy::PyReadonlyArray1<'py, f32>,
+    gamma: Bound<'py, PyAny>,
+    beta: Bound<'py, PyAny>,
     eps: f32,
     out: Bound<'py, PyAny>,
-    mut mean: numpy::PyReadwriteArray1<'py, f32>,
-    mut rstd: numpy::PyReadwriteArray1<'py, f32>,
+    mean: Bound<'py, PyAny>,
+    rstd: Bound<'py, PyAny>,
     num_threads: usize,
 ) -> PyResult<()> {
     use crate::layernorm::layer_norm as run;
+    let (x, gamma, beta) = (
+        ro_f32(&x, "x")?,
+        ro_f32(&gamma, "gamma")?,
+        ro_f32(&beta, "beta")?,
+    );
+    let (mut mean, mut rstd) = (rw_f32(&mean, "mean")?, rw_f32(&rstd, "rstd")?);
     let x = contiguous(x.as_slice(), "x")?;
     let (w, b) = (
         contiguous(gamma.as_slice(), "gamma")?,
@@ -272,17 +326,22 @@ pub(super) fn layer_norm<'py>(
 pub(super) fn layer_norm_backward<'py>(
     py: Python<'py>,
     dy: Bound<'py, PyAny>,
-    x: numpy::PyReadonlyArray1<'py, f32>,
+    x: Bound<'py, PyAny>,
     d: usize,
-    gamma: numpy::PyReadonlyArray1<'py, f32>,
-    mean: numpy::PyReadonlyArray1<'py, f32>,
-    rstd: numpy::PyReadonlyArray1<'py, f32>,
-    mut dx: numpy::PyReadwriteArray1<'py, f32>,
-    mut dgamma: numpy::PyReadwriteArray1<'py, f32>,
-    mut dbeta: numpy::PyReadwriteArray1<'py, f32>,
+    gamma: Bound<'py, PyAny>,
+    mean: Bound<'py, PyAny>,
+    rstd: Bound<'py, PyAny>,
+    dx: Bound<'py, PyAny>,
+    dgamma: Bound<'py, PyAny>,
+    dbeta: Bound<'py, PyAny>,
     num_threads: usize,
 ) -> PyResult<()> {
     use crate::layernorm::{layer_norm_backward as run, Moments};
+    let (x, gamma) = (ro_f32(&x, "x")?, ro_f32(&gamma, "gamma")?);
+    let (mean, rstd) = (ro_f32(&mean, "mean")?, ro_f32(&rstd, "rstd")?);
+    let mut dx = rw_f32(&dx, "dx")?;
+    let mut dgamma = rw_f32(&dgamma, "dgamma")?;
+    let mut dbeta = rw_f32(&dbeta, "dbeta")?;
     let x = contiguous(x.as_slice(), "x")?;
     let w = contiguous(gamma.as_slice(), "gamma")?;
     let moments = Moments {
