@@ -287,3 +287,22 @@ def test_report_tables_against_hand_computed_figures(tmp_path: Path) -> None:
     assert [(t["index"], t["target_cost"]) for t in targets] == [(1, 10.0), (2, 20.0)]
     written = write_report(tmp_path, tmp_path / "rep")
     assert (tmp_path / "rep" / "plots" / "zeroshot_CarCircle.png") in written
+
+
+@pytest.mark.parametrize(
+    "spec", sorted((Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"))
+)
+def test_every_experiment_spec_is_valid(
+    spec: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import tomllib
+
+    from cqdt.sweep.spec import load_spec
+
+    data = tomllib.loads(spec.read_text())
+    monkeypatch.chdir(tmp_path)  # the files it names (made by `cqdt collect`) stand in empty
+    for path in data.get("shared", {}).get("datasets", {}).values():
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).touch()
+    runs = load_spec(spec).runs()
+    assert runs and len({r.run_id for r in runs}) == len(runs)
