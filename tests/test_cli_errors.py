@@ -4,7 +4,6 @@ no traceback; Ctrl-C ends with a "resume" line and exit code 130."""
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -12,22 +11,15 @@ import time
 from pathlib import Path
 
 import pytest
+from cli_env import cli_env
 
-import cqdt
 from cqdt.data import toy
 from cqdt.data.dsrl import save_dsrl
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    src = str(Path(cqdt.__file__).resolve().parents[1])
-    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
 def _cqdt(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, "-m", "cqdt.cli", *args]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env or _env())
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env or cli_env())
 
 
 TOY_TRAIN = ["train", "--quiet", "--preset", "toy", "--task", "toy", "--algo", "cdt"]
@@ -110,7 +102,7 @@ def test_ctrl_c_says_resume_and_exits_130(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "cqdt.cli", *TOY_TRAIN, "--out", str(out)]
     cmd += ["--update-steps", "100000", "--checkpoint-every", "10", "--device", "cpu"]
-    proc = subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=cli_env(), stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (out / "checkpoint.pt").exists():
         assert proc.poll() is None and time.monotonic() < deadline

@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from cli_env import cli_env
 
-import cqdt
 from cqdt.errors import ConfigError
 from cqdt.sweep import jobs as jobs_mod
 from cqdt.sweep import run_sweep
@@ -48,13 +48,6 @@ def _spec(tmp_path: Path, text: str = SPEC) -> Path:
     path = tmp_path / "tiny.toml"
     path.write_text(text)
     return path
-
-
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    src = str(Path(cqdt.__file__).resolve().parents[1])
-    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    return env
 
 
 def _report(folder: Path) -> str:
@@ -124,7 +117,9 @@ def test_kill_minus_nine_then_resume_finishes_and_keeps_finished_runs(
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "cqdt.cli", "sweep", str(_spec(tmp_path)), "--out", str(out)]
     cmd += ["--runner", "local", "--no-report"]
-    proc = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        cmd, env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     first, second = out / "runs" / RUN_IDS[0], out / "runs" / RUN_IDS[1]
     deadline = time.monotonic() + 300
     # kill once the first run is finished and the second has a checkpoint but no result
@@ -136,7 +131,7 @@ def test_kill_minus_nine_then_resume_finishes_and_keeps_finished_runs(
     proc.wait()
     assert not (second / "eval.json").exists()
     finished = _files(first)
-    resume = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600)
+    resume = subprocess.run(cmd, env=cli_env(), capture_output=True, text=True, timeout=600)
     assert resume.returncode == 0, resume.stderr
     assert "resumed" in resume.stderr  # the killed run continued from its checkpoint
     assert _files(first) == finished  # not retrained, not re-evaluated

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli_env import cli_env
 
 import cqdt
 from cqdt.checkpoint import load_checkpoint, save_checkpoint
@@ -47,19 +48,12 @@ def _cli(out: Path) -> list[str]:
     return args
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    src = str(Path(cqdt.__file__).resolve().parents[1])
-    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    return env
-
-
 @pytest.mark.slow
 def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path) -> None:
     ref = train(preset("toy", out=str(tmp_path / "ref"), **OPTIONS), quiet=True, final_eval=False)
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        _cli(out), env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        _cli(out), env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     ckpt = out / CHECKPOINT
     deadline = time.monotonic() + 120
@@ -70,7 +64,7 @@ def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path) -> No
     proc.wait()
     mid = load_checkpoint(ckpt)["trainer"]["step"]
     assert 0 < mid < STEPS and mid % EVERY == 0
-    done = subprocess.run(_cli(out), env=_env(), capture_output=True, text=True, timeout=300)
+    done = subprocess.run(_cli(out), env=cli_env(), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     final = load_checkpoint(ckpt)
     assert final["trainer"]["step"] == STEPS
