@@ -12,9 +12,14 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from cqdt.errors import CheckpointError, ConfigError, CQDTError, InvalidDatasetError
-
-__version__ = "0.1.0"
+from cqdt._relabel import __version__  # Cargo's version, compiled into the extension
+from cqdt.errors import (
+    CheckpointError,
+    ConfigError,
+    CQDTError,
+    InvalidDatasetError,
+    NonFiniteError,
+)
 
 _LAZY: dict[str, str] = {
     "episode_offsets": "cqdt.relabel",
@@ -30,6 +35,16 @@ _LAZY: dict[str, str] = {
     "get_task": "cqdt.data.tasks",
     "load_dsrl": "cqdt.data.dsrl",
     "save_dsrl": "cqdt.data.dsrl",
+    # the verbs: train and evaluate, critics, sweeps
+    "train": "cqdt.train",
+    "load_policy": "cqdt.train",
+    "preset": "cqdt.presets",
+    "TrainConfig": "cqdt.presets",
+    "train_cpq": "cqdt.critics",
+    "CriticBank": "cqdt.critics",
+    "CPQConfig": "cqdt.critics",
+    "evaluate_targets": "cqdt.evaluate",
+    "run_sweep": "cqdt.sweep",
 }
 
 __all__ = [
@@ -37,11 +52,15 @@ __all__ = [
     "CheckpointError",
     "ConfigError",
     "InvalidDatasetError",
+    "NonFiniteError",
     "__version__",
     *_LAZY,
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - names resolved lazily by __getattr__
+    from cqdt.critics import CPQConfig, CriticBank, train_cpq  # noqa: F401
+    from cqdt.evaluate import evaluate_targets  # noqa: F401
+    from cqdt.presets import TrainConfig, preset  # noqa: F401
     from cqdt.relabel import (  # noqa: F401
         RelabeledDataset,
         consistent_windows,
@@ -53,6 +72,8 @@ if TYPE_CHECKING:  # pragma: no cover - names resolved lazily by __getattr__
         select_kappa,
     )
     from cqdt.sampler import SequenceSampler  # noqa: F401
+    from cqdt.sweep import run_sweep  # noqa: F401
+    from cqdt.train import load_policy, train  # noqa: F401
 
 
 def __getattr__(name: str) -> Any:

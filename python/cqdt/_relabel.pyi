@@ -10,6 +10,8 @@ F64 = npt.NDArray[np.float64]
 I64 = npt.NDArray[np.int64]
 Bool = npt.NDArray[np.bool_]
 
+__version__: str
+
 def episode_offsets(terminals: Bool, timeouts: Bool, drop_tail: bool) -> tuple[I64, int]: ...
 def returns_to_go(values: F32, offsets: I64, num_threads: int = 0) -> F32: ...
 def label_trajectories(

@@ -297,6 +297,7 @@ fn find_non_finite<'py>(
 
 #[pymodule]
 fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?; // the one version, Cargo's
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(returns_to_go, m)?)?;
     m.add_function(wrap_pyfunction!(select_kappa, m)?)?;
