@@ -8,8 +8,8 @@ suite runs this script in a subprocess and checks its exit code).
 
     python benchmarks/fuzz_bindings.py --cases 1000000 --seed 0   # prints JSON
 
-`use_openmp_team(address)` is left out: it takes a function address and is not a public
-call (the thread-team bridge finds that address itself).
+All 22 bindings but `use_openmp_team(address)`: it takes a function address and is not a
+public call (the thread-team bridge finds that address itself).
 """
 
 from __future__ import annotations
@@ -161,6 +161,7 @@ def valid_calls(
         "uses_openmp_team": (r.uses_openmp_team, []),
         "kernel_path": (r.kernel_path, []),
         "avx512_features": (r.avx512_features, []),
+        "force_portable_kernels": (r.force_portable_kernels, [bool(rng.integers(2))]),
     }
 
 

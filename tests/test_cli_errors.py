@@ -39,7 +39,7 @@ def _cases(tmp: Path) -> dict[str, tuple[list[str], str]]:
     (work / "state.json").write_text("{}")
     spec = tmp / "bad.toml"
     spec.write_text('[grid]\ntasks = ["toy"]\nalgos = ["dqn"]\nseeds = [0]\n')
-    return {
+    cases = {
         "bad npz for --critics": (
             ["relabel", "--dataset", str(data), "--critics", str(tmp / "bad.npz")],
             "not a readable .npz",
@@ -77,6 +77,11 @@ def _cases(tmp: Path) -> dict[str, tuple[list[str], str]]:
         "non-finite option": ([*TOY_TRAIN, "--out", str(tmp / "r4"), "--lr", "nan"], "lr"),
         "negative clip": ([*TOY_TRAIN, "--out", str(tmp / "r5"), "--clip-grad", "-1"], "clip_grad"),
     }
+    import torch
+
+    if torch.cuda.is_available():  # then --device cuda is no error
+        del cases["cuda without CUDA"]
+    return cases
 
 
 @pytest.mark.slow

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_env import cli_env
 
 from cqdt.critics import CriticBank, train_cpq
 from cqdt.critics.report import critics_report, format_report, suffix_sums
@@ -57,6 +58,7 @@ def test_report_against_the_graph_walk_and_slow_loops(bank_run: Path) -> None:
     for i, row in enumerate(report["policy"]):
         ret, cost = _walk(bank.policy(i))
         assert row["return"] == (ret, 0.0) and row["cost"] == (cost, 0.0)  # deterministic env
+    relabeled: dict[str, int] = {}
     for units, d in report["dataset"].items():
         q_r, q_c = bank.evaluate(data, units=units)
         offsets = offsets_ref(data["terminals"], data["timeouts"])
@@ -74,19 +76,23 @@ def test_report_against_the_graph_walk_and_slow_loops(bank_run: Path) -> None:
         ]  # CPQ_KAPPAS is ascending
         assert d["monotone_share"] == pytest.approx(np.mean(monotone))
         assert d["negative_q_c_share"] == pytest.approx(float(np.mean(q_c < 0)))
-        changed, d_rtg = 0, []
-        rtg = rtg_ref(data["rewards"], offsets)
+        changed, d_rtg, d_ctg = 0, [], []
+        rtg, ctg = rtg_ref(data["rewards"], offsets), rtg_ref(data["costs"], offsets)
         for j, (a, b) in enumerate(zip(starts, offsets[1:], strict=True)):
             k = chosen[j]
             new_r, new_c = algorithm2_ref(
                 data["rewards"][a:b], data["costs"][a:b], q_r[k, a:b], q_c[k, a:b]
             )
-            if (new_r != rtg[a:b]).any() or (new_c != rtg_ref(data["costs"], offsets)[a:b]).any():
+            if (new_r != rtg[a:b]).any() or (new_c != ctg[a:b]).any():
                 changed += 1
                 d_rtg.extend(new_r - rtg[a:b])
+                d_ctg.extend(new_c - ctg[a:b])
         assert d["relabeled_trajectories"] == changed
+        relabeled[units] = changed
         if changed:
             assert d["mean_rtg_change"] == pytest.approx(np.mean(d_rtg), rel=1e-4, abs=1e-4)
+            assert d["mean_ctg_change"] == pytest.approx(np.mean(d_ctg), rel=1e-4, abs=1e-4)
+    assert max(relabeled.values()) > 0  # the relabel checks above were not vacuous
     assert set(report["targets"]) == {"cost_within_25pct", "q_c_nonnegative", "relabels_10pct"}
     assert "targets:" in format_report(report)
 
@@ -95,7 +101,7 @@ def test_report_against_the_graph_walk_and_slow_loops(bank_run: Path) -> None:
 def test_cli_writes_json_and_plot(bank_run: Path, tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "cqdt.cli", "critics", "report", str(bank_run), "--task", "toy"]
     cmd += ["--episodes", "2", "--out", str(tmp_path)]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=cli_env())
     assert done.returncode == 0, done.stderr
     assert "κ-selection error" in done.stdout
     saved = json.loads((tmp_path / "critics_report.json").read_text())

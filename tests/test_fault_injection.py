@@ -24,3 +24,4 @@ def test_kill_minus_nine_then_rerun_is_bit_identical() -> None:
     result = module.inject(2, seed=1, targets=chosen)
     assert result["failures"] == [], result
     assert result["identical"] == 2
+    assert result["killed"] == 2  # both runs were really interrupted, not finished first

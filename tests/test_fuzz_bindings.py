@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_env import cli_env
 
 from cqdt import _relabel
 
@@ -22,11 +23,12 @@ def test_twenty_thousand_hostile_cases_end_without_a_panic() -> None:
         capture_output=True,
         text=True,
         timeout=300,
+        env=cli_env(),
     )
     assert done.returncode == 0, done.stderr[-2000:]  # an abort would be a signal code
     result = json.loads(done.stdout)
     assert result["panics"] == 0 and result["cases"] == 20000
-    assert result["bindings"] >= 20
+    assert result["bindings"] == 21  # all 22 but use_openmp_team (a function address)
     reached = {k.split(":")[0] for k, v in result["outcomes"].items() if k.endswith(": ok")}
     assert len(reached) == result["bindings"]  # every binding also ran on valid input
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from cli_env import cli_env
 
 from cqdt.critics import train_cpq
 from cqdt.data import toy
@@ -36,7 +37,7 @@ def test_a_huge_action_stops_cdt_at_its_first_nonfinite_update(tmp_path: Path) -
         dataset=str(_poisoned(tmp_path, "actions", 1e30)),
         out=str(tmp_path / "run"),
         update_steps=400,
-        checkpoint_every=5,
+        checkpoint_every=1,
         device="cpu",
         num_threads=1,
     )
@@ -63,7 +64,7 @@ def test_cli_reports_it_in_one_line(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "cqdt.cli", "train", "--quiet", "--preset", "toy"]
     cmd += ["--task", "toy", "--algo", "cdt", "--dataset", str(path), "--out", str(tmp_path / "r")]
     cmd += ["--update-steps", "400", "--device", "cpu", "--num-threads", "1"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=cli_env())
     assert done.returncode == 2
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert lines[-1].startswith("cqdt train: error: update ") and "Traceback" not in done.stderr

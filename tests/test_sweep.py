@@ -193,6 +193,8 @@ BAD_SPECS = [
     ('cpq_preset = "smoke"', 'cpq_preset = "tiny"', "cpq_preset"),
     ("cpus_per_run = 1", "cpus_per_run = 0", "shared.cpus_per_run"),
     ("[grid]", "[grid]\nsizes = [1]", "grid: unknown field"),
+    ("update_steps = 120", "num_threads = 2", "shared.overrides.num_threads"),
+    ('datasets = ["original"]', 'datasets = ["sparse", "sparse 10"]', "the same run"),
 ]
 
 
@@ -301,3 +303,24 @@ def test_every_experiment_spec_is_valid(
         Path(path).touch()
     runs = load_spec(spec).runs()
     assert runs and len({r.run_id for r in runs}) == len(runs)
+
+
+def test_a_changed_spec_is_refused_instead_of_keeping_stale_results(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from cqdt.config import from_dict, save_config
+    from cqdt.presets import TrainConfig
+
+    def attempt(job: dict[str, Any]) -> None:  # what `train` leaves: its config and result
+        save_config(from_dict(TrainConfig, job["config"]), Path(job["dir"], "config.json"))
+        Path(job["dir"], "eval.json").write_text(json.dumps({"step": 120}))
+
+    monkeypatch.setattr(jobs_mod, "_attempt", attempt)
+    text = SPEC.replace('algos = ["cdt", "cqdt"]', 'algos = ["cdt"]')
+    out = tmp_path / "out"
+    assert run_sweep(_spec(tmp_path, text), out, runner="local", quiet=True)["done"] == 2
+    # rerun from the copy the sweep keeps of its spec: same grid, nothing to do
+    assert run_sweep(out / "spec.toml", out, runner="local", quiet=True)["done"] == 2
+    changed = text.replace("log_every = 20", "log_every = 20\nlr = 0.5")
+    with pytest.raises(ConfigError, match=r"hold results of another config.*\(lr\)"):
+        run_sweep(_spec(tmp_path, changed), out, runner="local", quiet=True)

@@ -29,10 +29,18 @@ def _cast(name: str, value: Any, dtype: npt.DTypeLike) -> np.ndarray:
         return np.ascontiguousarray(arr != 0)
     if np.dtype(dtype).kind in "iu" and arr.dtype.kind in "fc":
         flat = arr.reshape(-1)
-        bad = np.flatnonzero(~np.isfinite(flat) | (flat != np.round(flat)))
+        info = np.iinfo(np.dtype(dtype))
+        with np.errstate(invalid="ignore"):
+            bad = np.flatnonzero(
+                ~np.isfinite(flat)
+                | (flat != np.round(flat))
+                | (flat < info.min)
+                | (flat >= info.max)
+            )
         if bad.size:
             raise InvalidDatasetError(
-                f"{name}: {flat[bad[0]].item()!r} at index {int(bad[0])} is not an integer"
+                f"{name}: {flat[bad[0]].item()!r} at index {int(bad[0])} is not an integer "
+                f"of {np.dtype(dtype)}"
             )
     return np.ascontiguousarray(arr, dtype=dtype)
 

@@ -31,12 +31,24 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             os.fsync(fh.fileno())
         os.replace(tmp, final)
     except BaseException as err:
+        # Writers report a full disk in their own words (torch: "file write failed"); say it.
+        # Measured before the partial file is deleted, which would give its space back.
+        full = isinstance(err, Exception) and (
+            _is_enospc(err) or free_bytes(final.parent) < FULL_DISK_BYTES
+        )
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
-        # Writers report a full disk in their own words (torch: "file write failed"); say it.
-        if isinstance(err, Exception) and free_bytes(final.parent) < FULL_DISK_BYTES:
+        if full:
             raise OSError(errno.ENOSPC, "No space left on device (disk full)", str(final)) from err
         raise
+
+
+def _is_enospc(err: BaseException | None) -> bool:
+    while err is not None:
+        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+            return True
+        err = err.__cause__ or err.__context__
+    return False
 
 
 FULL_DISK_BYTES = 1 << 20  # under 1 MiB free, a failed write is taken to be a full disk
@@ -106,13 +118,14 @@ def folder_lock(folder: str | Path) -> Iterator[Path]:
         yield path
 
 
-def remove_orphan_temps(folder: Path) -> list[Path]:
-    """Delete the temporary files `atomic_path` leaves when its process is killed mid-write.
+def remove_orphan_temps(folder: Path, name: str = "*") -> list[Path]:
+    """Delete the temporary files `atomic_path` leaves when its process is killed mid-write
+    (of files matching `name` in `folder`).
 
-    Only safe while holding the folder's lock (no live writer can own one); returns them.
+    Only safe while holding the lock that covers them (no live writer can own one).
     """
     removed = []
-    for tmp in folder.glob(".*.tmp"):
+    for tmp in folder.glob(f".{name}.*.tmp"):
         if tmp.is_file():
             with contextlib.suppress(FileNotFoundError):
                 tmp.unlink()

@@ -88,16 +88,30 @@ LOCATION_FIELDS = ("out", "dataset")
 DATA_KEY = "dataset.json"
 
 
-def _comparable(values: dict[str, Any]) -> dict[str, Any]:
+def comparable_config(values: dict[str, Any]) -> dict[str, Any]:
+    """The fields of a config (as a dict) that a resume must find unchanged."""
     out = {k: v for k, v in result_fields(TrainConfig, values).items() if k not in LOCATION_FIELDS}
     if out.get("critics_dir"):
         out["critics_dir"] = str(Path(out["critics_dir"]).resolve())
     return out
 
 
+def _check_same_dataset_path(cfg: TrainConfig, out: Path) -> None:
+    saved = load_config(TrainConfig, out / CONFIG).dataset
+    same = (
+        (Path(saved).resolve() == Path(cfg.dataset).resolve())
+        if saved and cfg.dataset
+        else (saved == cfg.dataset)
+    )
+    if not same:
+        raise ConfigError(
+            f"{out} holds a run on dataset {saved!r}, not {cfg.dataset!r}; use another --out"
+        )
+
+
 def _check_same_config(cfg: TrainConfig, out: Path) -> None:
-    saved = _comparable(to_dict(load_config(TrainConfig, out / CONFIG)))
-    current = _comparable(to_dict(cfg))
+    saved = comparable_config(to_dict(load_config(TrainConfig, out / CONFIG)))
+    current = comparable_config(to_dict(cfg))
     if saved != current:
         diff = sorted(k for k, v in current.items() if saved.get(k) != v)
         raise ConfigError(
@@ -185,8 +199,10 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
     expect_hash = None
     if (out / CONFIG).exists():
         _check_same_config(cfg, out)
-        if (out / DATA_KEY).exists():  # runs from before the hash key compare by config only
+        if (out / DATA_KEY).exists():
             expect_hash = json.loads((out / DATA_KEY).read_text()).get("content_hash")
+        else:  # a run from before the content key: its dataset path must match
+            _check_same_dataset_path(cfg, out)
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     device = resolve_device(cfg.device)

@@ -1,4 +1,7 @@
-"""`cqdt report DIR`: the paper's tables (Markdown, CSV) and plots from a sweep's eval.json."""
+"""`cqdt report DIR`: the paper's tables (Markdown, CSV) and plots from a sweep's eval.json.
+
+Every eval.json under DIR counts, grid points since dropped from the spec included (the
+report that `cqdt sweep` writes at its end reads only its current grid's runs)."""
 
 from __future__ import annotations
 

@@ -41,6 +41,6 @@ def main(args: argparse.Namespace) -> int:
     if summary["done"] and not args.no_report:
         from cqdt.sweep.report import write_report
 
-        written = write_report(args.out)
+        written = write_report(args.out, only=summary["run_dirs"])  # this grid's runs
         print(f"report: {written[0]}")
     return 1 if summary["failed"] else 0

@@ -203,6 +203,12 @@ def _train(
         log.info("resuming %s at step %d of %d", run_dir, step, total)
 
     def checkpoint() -> None:
+        bad = [name for name, p in model.named_parameters() if not bool(p.isfinite().all())]
+        if bad:  # a finite loss can still come with an update that overflowed
+            raise NonFiniteError(
+                f"CPQ update {step}: parameter {bad[0]} is not finite; "
+                f"{run_dir / 'checkpoint.pt'} (if any) is the last good state"
+            )
         save_checkpoint(
             run_dir,
             {

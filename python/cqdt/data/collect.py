@@ -27,7 +27,7 @@ from cqdt.data.filters import shape_like_dsrl
 from cqdt.data.tasks import TaskSpec, get_task, make_env
 from cqdt.data.trajectories import Dataset, concatenate
 from cqdt.errors import ConfigError, CQDTError
-from cqdt.io import atomic_path, atomic_write_text, file_lock
+from cqdt.io import atomic_path, atomic_write_text, file_lock, remove_orphan_temps
 
 log = logging.getLogger(__name__)
 
@@ -281,13 +281,11 @@ def collect(
     if cfg.budget_steps < 1 or cfg.chunk_steps < 1:
         raise ConfigError("budget_steps and chunk_steps must be >= 1")
     out = Path(out)
-    lock = out.with_name(out.name + ".lock")
-    with file_lock(lock, str(out)):
-        report = _collect(
-            cfg, spec, method, out, fresh=fresh, keep_work=keep_work, progress=progress
-        )
-    lock.unlink(missing_ok=True)
-    return report
+    # `<out>.lock` stays: deleting a lock file lets a waiting process lock the old inode
+    # while a new one locks a fresh file.
+    with file_lock(out.with_name(out.name + ".lock"), str(out)):
+        remove_orphan_temps(out.parent, out.name)  # a save of `out` killed mid-write
+        return _collect(cfg, spec, method, out, fresh=fresh, keep_work=keep_work, progress=progress)
 
 
 def _collect(

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from cqdt.errors import ConfigError
-from cqdt.io import atomic_write_text, folder_lock
+from cqdt.io import atomic_write_text, folder_lock, remove_orphan_temps
 from cqdt.sweep.jobs import STATUS, read_status
 from cqdt.sweep.plan import Plan, make_plan
 from cqdt.sweep.runners import init_ray, ray_available, run_phase
@@ -41,6 +41,30 @@ def _parallel(runner: str, cpus_per_run: int) -> int:
 
     cpus = ray.cluster_resources().get("CPU", 1)  # type: ignore[no-untyped-call]
     return max(1, int(cpus) // cpus_per_run)
+
+
+def _check_not_stale(plan: Plan) -> None:
+    """A run folder holding another config (the spec changed since) is an error before any
+    run starts: its finished result would otherwise stand for the new config."""
+    from cqdt.config import load_config, to_dict
+    from cqdt.presets import TrainConfig
+    from cqdt.train import CONFIG, comparable_config
+
+    stale = []
+    for job in plan.runs:
+        saved_path = Path(job["dir"]) / CONFIG
+        if not saved_path.exists():
+            continue
+        saved = comparable_config(to_dict(load_config(TrainConfig, saved_path)))
+        wanted = comparable_config(job["config"])
+        if saved != wanted:
+            fields = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+            stale.append(f"{job['id']} ({', '.join(fields)})")
+    if stale:
+        raise ConfigError(
+            f"{len(stale)} run folder(s) hold results of another config, e.g. {stale[0]}; the "
+            "spec changed since they ran: use another --out, or delete those run folders"
+        )
 
 
 def _skip_orphans(plan: Plan) -> list[dict[str, Any]]:
@@ -73,15 +97,18 @@ def run_sweep(
 ) -> dict[str, Any]:
     """Run (or resume) the sweep of `spec_path` into `out`; returns the summary.
 
-    The summary (also `out/summary.json`) counts the runs done and lists the failed ones
-    with their errors.
+    The summary (also `out/summary.json`) counts the runs done, lists the failed ones with
+    their errors, and names the run folders of this grid (`run_dirs`, what its report reads).
     """
     spec = load_spec(spec_path)
     runner = _runner(runner)
     folder = Path(out).resolve()
     with folder_lock(folder):
-        shutil.copyfile(spec_path, folder / "spec.toml")
+        remove_orphan_temps(folder / "datasets")  # a variant file killed mid-write
         plan = make_plan(spec, folder)
+        _check_not_stale(plan)
+        if Path(spec_path).resolve() != (folder / "spec.toml").resolve():
+            shutil.copyfile(spec_path, folder / "spec.toml")
         if runner == "ray":
             init_ray(address)
         parallel = _parallel(runner, spec.cpus_per_run)
@@ -115,4 +142,5 @@ def _summary(spec: SweepSpec, plan: Plan, runner: str) -> dict[str, Any]:
         "runs": len(plan.runs),
         "done": sum(is_done(job) for job in plan.runs),
         "failed": failed,
+        "run_dirs": [job["dir"] for job in plan.runs],
     }

@@ -77,7 +77,13 @@ def _attempt(job: dict[str, Any]) -> None:
         cfg, task, dataset, Path(job["dir"]), seed=job["critics_seed"], quiet=True
     )
     if not (folder / REPORT_JSON).exists():  # the bank's calibration, once
-        write_critics_report(folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs)
+        try:  # a diagnostic: its failure is recorded, the bank itself stays good
+            write_critics_report(
+                folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs
+            )
+        except Exception as err:
+            log.warning("critics report of %s failed: %s", folder, err)
+            atomic_write_text(folder / "critics_report_error.txt", f"{type(err).__name__}: {err}\n")
 
 
 def run_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -86,16 +92,15 @@ def run_job(job: dict[str, Any]) -> dict[str, Any]:
     folder.mkdir(parents=True, exist_ok=True)
     start = time.monotonic()
     errors: list[str] = []
-    threads = use_cpus(int(job["cpus"]))
     status: dict[str, Any] = {
         "id": job["id"],
         "kind": job["kind"],
-        "torch_threads": threads,
         "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
         "pid": os.getpid(),
     }
     for attempt in range(int(job["retries"]) + 1):
         try:
+            status["torch_threads"] = use_cpus(int(job["cpus"]))
             _attempt(job)
         except Exception as err:  # recorded, retried, then reported: the sweep goes on
             errors.append(f"attempt {attempt + 1}: {type(err).__name__}: {err}")

@@ -57,14 +57,18 @@ class RunResult:
         )
 
 
-def load_results(folder: str | Path) -> list[RunResult]:
-    """Every eval.json under `folder` (Ray's own trial folders are skipped), sorted."""
+def load_results(folder: str | Path, only: Sequence[str] | None = None) -> list[RunResult]:
+    """Every eval.json under `folder` (Ray's own trial folders are skipped), sorted; with
+    `only`, just those of these run folders (a sweep's current grid)."""
     root = Path(folder)
     if not root.is_dir():
         raise ConfigError(f"{folder} is not a folder")
+    keep = None if only is None else {str(Path(p).resolve()) for p in only}
     results = []
     for path in sorted(root.rglob("eval.json")):
         if "ray" in path.relative_to(root).parts[:1]:
+            continue
+        if keep is not None and str(path.parent.resolve()) not in keep:
             continue
         try:
             data = json.loads(path.read_text())
@@ -306,13 +310,17 @@ def critics_section(folder: str | Path) -> str:
 
 
 def write_report(
-    folder: str | Path, out: str | Path | None = None, plots: bool = True
+    folder: str | Path,
+    out: str | Path | None = None,
+    plots: bool = True,
+    only: Sequence[str] | None = None,
 ) -> list[Path]:
     """Write report.md, table.csv, targets.csv and the plots into `out` (default
-    `folder/report`); returns the files written."""
+    `folder/report`) from the runs under `folder` (`only`: these run folders); returns
+    the files written."""
     from cqdt.sweep import report_plots
 
-    results = load_results(folder)
+    results = load_results(folder, only)
     dest = Path(out) if out is not None else Path(folder) / "report"
     markdown, table, targets = render(results)
     written = []

@@ -49,8 +49,8 @@ from cqdt.presets import PRESETS, TrainConfig, preset
 
 # Fields a sweep sets per run itself; a spec may not override them.
 SWEEP_FIELDS = frozenset(
-    {"task", "dataset", "algo", "seed", "out", "labels", "critics_dir", "preset"}
-)
+    {"task", "dataset", "algo", "seed", "out", "labels", "critics_dir", "preset", "num_threads"}
+)  # num_threads is shared.cpus_per_run
 SHARED_KEYS = frozenset(
     {
         "preset",
@@ -298,7 +298,14 @@ def _check_runs(spec: SweepSpec) -> None:
     from cqdt.pipeline import cpq_config
     from cqdt.train import evaluation_targets, validate
 
+    seen: set[str] = set()
     for run in spec.runs():
+        if run.run_id in seen:  # "sparse" and "sparse 10", 0.3 and 0.30: one grid point
+            raise ConfigError(
+                f"grid: two entries name the same run {run.run_id} (the same value spelled "
+                "twice in grid.datasets or grid.overrides?)"
+            )
+        seen.add(run.run_id)
         task = get_task(run.task)
         try:
             validate(run.config)
