@@ -39,8 +39,8 @@ def _parallel(runner: str, cpus_per_run: int) -> int:
         return 1
     import ray
 
-    cpus = ray.cluster_resources().get("CPU", 1)  # type: ignore[no-untyped-call]
-    return max(1, int(cpus) // cpus_per_run)
+    resources: Any = ray.cluster_resources  # typed in some Ray releases, not in others
+    return max(1, int(resources().get("CPU", 1)) // cpus_per_run)
 
 
 def _check_not_stale(plan: Plan) -> None:
