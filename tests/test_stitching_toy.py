@@ -78,7 +78,12 @@ def toy_results(tmp_path_factory: pytest.TempPathFactory) -> dict[str, list[dict
         jobs = [(a, s, out, banks[s]) for s in SEEDS for a in ALGOS if a != "cdt"]
         jobs += [("cdt", s, out, "") for s in CDT_SEEDS]
         rows = pool.map(_run, jobs)
-    return {a: [r for r in rows if r["algo"] == a] for a in ALGOS}
+    from cqdt.critics.report import critics_report
+    from cqdt.data.tasks import get_task
+
+    data, toy = generate_toy_dataset(), get_task("toy")
+    reports = [critics_report(banks[s], data, toy, episodes=1, num_envs=1) for s in SEEDS]
+    return {**{a: [r for r in rows if r["algo"] == a] for a in ALGOS}, "reports": reports}
 
 
 def _returns_costs(rows: list[dict[str, Any]], prefix: str = "") -> tuple[np.ndarray, np.ndarray]:
@@ -126,3 +131,25 @@ def test_every_seeds_critics_are_close_on_the_optimal_path(toy_results: dict[str
         crit = row["critics_at_start"]
         assert abs(crit["q_r"][0] - crit["optimal_rtg"]) <= 3.0, row
         assert abs(crit["q_c"][0] - crit["optimal_ctg"]) <= 2.5, row
+
+
+def test_critics_report_finds_the_dp_answers_in_the_cpq_policies(
+    toy_results: dict[str, Any],
+) -> None:
+    # `cqdt critics report` on the toy, against exact answers: the DP's safe optimum at
+    # κ = 10 is (20, 10) and the reward-only optimum (κ = 60 never binds) is (25, 60). The
+    # CPQ policies of the toy preset reach them, and their critics predict the cost.
+    from cqdt.data.toy import optimal_safe_path, reward_only_optimum
+
+    safe, top = optimal_safe_path(KAPPA), reward_only_optimum()
+    hits = 0
+    for report in toy_results["reports"]:
+        k10, k60 = report["policy"]
+        exact = (k10["return"][0], k10["cost"][0]) == (safe.ret, safe.cost) and (
+            k60["return"][0],
+            k60["cost"][0],
+        ) == (top.ret, top.cost)
+        close = all(abs(row["horizon"]["cost_error"]) <= 0.25 for row in report["policy"])
+        hits += exact and close
+        assert report["dataset"]["horizon"]["relabeled_share"] >= 0.10, report["dataset"]
+    assert hits >= 4, [r["policy"] for r in toy_results["reports"]]

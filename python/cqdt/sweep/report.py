@@ -296,7 +296,7 @@ def critics_section(folder: str | Path) -> str:
         met = ", ".join(k for k, v in rep["targets"].items() if v) or "none"
         lines.append(
             f"| {path.parent.name} | {d['relabeled_share']:.1%} ({d['relabeled_steps']} steps) "
-            f"| {d['selection_error'][0]:.1f} | {d['negative_q_c_share']:.1%} "
+            f"| {d['selection_error'][0]:.1f} | {d['negative_q_c_share']:.2%} "
             f"| {d['monotone_share']:.0%} | {errors} | {met} |"
         )
     if not lines:
