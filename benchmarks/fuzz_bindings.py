@@ -8,8 +8,8 @@ suite runs this script in a subprocess and checks its exit code).
 
     python benchmarks/fuzz_bindings.py --cases 1000000 --seed 0   # prints JSON
 
-All 22 bindings but `use_openmp_team(address)`: it takes a function address and is not a
-public call (the thread-team bridge finds that address itself).
+All 22 bindings, `use_openmp_team(address)` included: it takes a function address, and
+anything but a loaded `GOMP_parallel` must be refused.
 """
 
 from __future__ import annotations
@@ -162,6 +162,8 @@ def valid_calls(
         "kernel_path": (r.kernel_path, []),
         "avx512_features": (r.avx512_features, []),
         "force_portable_kernels": (r.force_portable_kernels, [bool(rng.integers(2))]),
+        # 0 (back to rayon) is the one valid number a fuzzer can give; others must be refused
+        "use_openmp_team": (r.use_openmp_team, [0]),
     }
 
 

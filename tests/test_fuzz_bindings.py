@@ -28,7 +28,7 @@ def test_twenty_thousand_hostile_cases_end_without_a_panic() -> None:
     assert done.returncode == 0, done.stderr[-2000:]  # an abort would be a signal code
     result = json.loads(done.stdout)
     assert result["panics"] == 0 and result["cases"] == 20000
-    assert result["bindings"] == 21  # all 22 but use_openmp_team (a function address)
+    assert result["bindings"] == 22
     reached = {k.split(":")[0] for k, v in result["outcomes"].items() if k.endswith(": ok")}
     assert len(reached) == result["bindings"]  # every binding also ran on valid input
 
@@ -43,6 +43,30 @@ def test_aliased_kernel_buffers_are_an_error_not_a_panic() -> None:
     frozen.flags.writeable = False
     with pytest.raises(ValueError, match="not writable"):
         _relabel.dropout_apply(x, frozen, 0.1, 0)
+
+
+def test_the_team_bridge_refuses_any_address_but_gomp_parallel() -> None:
+    import ctypes
+
+    from cqdt import runtime
+
+    was, chosen = _relabel.uses_openmp_team(), runtime._team_chosen
+    try:
+        for address in (1, 12345, 2**40, id(object()), ctypes.addressof(ctypes.c_int(0))):
+            with pytest.raises(ValueError, match="not the address of a loaded GOMP_parallel"):
+                _relabel.use_openmp_team(address)
+        libc = ctypes.CDLL(None)
+        with pytest.raises(ValueError):  # a real function, but not GOMP_parallel
+            _relabel.use_openmp_team(ctypes.cast(libc.malloc, ctypes.c_void_p).value)
+        assert _relabel.uses_openmp_team() == was  # refusals change nothing
+        _relabel.use_openmp_team(0)  # back to rayon is always allowed
+        assert not _relabel.uses_openmp_team()
+        if runtime._gomp_parallel() is not None:  # the real address is accepted
+            runtime.share_openmp_team(True)
+            assert _relabel.uses_openmp_team() == (not runtime.portable_kernels())
+    finally:  # leave the process's team as it was
+        runtime.share_openmp_team(was)
+        runtime._team_chosen = chosen
 
 
 def test_the_raw_gather_validates_its_table() -> None:

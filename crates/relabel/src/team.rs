@@ -36,6 +36,29 @@ pub unsafe fn use_openmp(gomp_parallel: usize) {
     *TEAM.write().unwrap_or_else(|p| p.into_inner()) = f;
 }
 
+/// Whether `addr` is exactly the entry of a function named `GOMP_parallel` in a library
+/// loaded now (libgomp, or libiomp5/libomp's compatibility export). `dladdr` only looks
+/// the address up in the loaded objects' symbol tables; nothing is called or read.
+pub fn is_gomp_parallel(addr: usize) -> bool {
+    if addr == 0 {
+        return false;
+    }
+    let mut info = std::mem::MaybeUninit::<libc::Dl_info>::zeroed();
+    // SAFETY: dladdr accepts any address and writes only `info`.
+    let found = unsafe { libc::dladdr(addr as *const c_void, info.as_mut_ptr()) };
+    if found == 0 {
+        return false;
+    }
+    // SAFETY: dladdr succeeded, so `info` is initialised; dli_sname is null or a C string.
+    let info = unsafe { info.assume_init() };
+    if info.dli_sname.is_null() || info.dli_saddr as usize != addr {
+        return false;
+    }
+    // SAFETY: non-null, NUL-terminated, owned by the loaded object.
+    let name = unsafe { std::ffi::CStr::from_ptr(info.dli_sname) };
+    name.to_bytes() == b"GOMP_parallel"
+}
+
 /// Whether loops run on a registered OpenMP team (outside rayon pools).
 pub fn uses_openmp() -> bool {
     TEAM.read().map(|t| t.is_some()).unwrap_or(false)

@@ -241,12 +241,20 @@ pub(super) fn softmax_dropout_backward<'py>(
 }
 
 /// Run the training kernels' parallel loops on the OpenMP team behind `gomp_parallel`
-/// (the address of libgomp's `GOMP_parallel`, already loaded for good); 0 = rayon.
-/// Only `cqdt.runtime.share_openmp_team` should call this: a wrong address crashes.
+/// (the address of `GOMP_parallel` in the OpenMP runtime torch loaded); 0 = rayon.
+/// `cqdt.runtime.share_openmp_team` calls it. Any other address is a ValueError: it must
+/// be exactly a loaded `GOMP_parallel` symbol, so a wrong number cannot crash the process.
 #[pyfunction]
-pub(super) fn use_openmp_team(gomp_parallel: usize) {
-    // SAFETY: the caller passes GOMP_parallel of the runtime torch loaded (or 0).
-    unsafe { crate::team::use_openmp(gomp_parallel) }
+pub(super) fn use_openmp_team(gomp_parallel: usize) -> PyResult<()> {
+    if gomp_parallel != 0 && !crate::team::is_gomp_parallel(gomp_parallel) {
+        return Err(PyValueError::new_err(format!(
+            "use_openmp_team: {gomp_parallel:#x} is not the address of a loaded GOMP_parallel"
+        )));
+    }
+    // SAFETY: 0, or (checked above) GOMP_parallel of a loaded OpenMP runtime; runtimes
+    // torch loads stay loaded for the process's life.
+    unsafe { crate::team::use_openmp(gomp_parallel) };
+    Ok(())
 }
 
 /// The loops the kernels run now: "avx512" or "portable" (`cqdt.runtime.kernel_path`).
