@@ -14,7 +14,7 @@ from typing import Any
 
 from cqdt.errors import ConfigError
 from cqdt.io import atomic_write_text, folder_lock, remove_orphan_temps
-from cqdt.sweep.jobs import STATUS, read_status
+from cqdt.sweep.jobs import STATUS, is_done, read_status
 from cqdt.sweep.plan import Plan, make_plan
 from cqdt.sweep.runners import init_ray, ray_available, run_phase
 from cqdt.sweep.spec import SweepSpec, load_spec
@@ -126,8 +126,6 @@ def run_sweep(
 
 
 def _summary(spec: SweepSpec, plan: Plan, runner: str) -> dict[str, Any]:
-    from cqdt.sweep.jobs import is_done, read_status
-
     failed = []
     for job in plan.critics + plan.runs:
         if not is_done(job):

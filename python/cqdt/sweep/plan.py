@@ -54,13 +54,19 @@ def _base_config(spec: SweepSpec, task: str) -> TrainConfig:
 
 
 def _variant_file(
-    spec: SweepSpec, out: Path, task: str, variant: Variant, base: dict[str, np.ndarray]
+    spec: SweepSpec,
+    out: Path,
+    task: str,
+    variant: Variant,
+    base: dict[str, np.ndarray],
+    base_hash: str,
 ) -> Path:
-    """Write (once) the variant of `task`'s base dataset; a sidecar keys it by content."""
+    """Write (once) the variant of `task`'s base dataset (content hash `base_hash`); a
+    sidecar keys the file by that hash and the variant."""
     from cqdt.data.dsrl import load_dsrl, save_dsrl
 
     path = out / "datasets" / f"{task}-{variant.slug}.hdf5"
-    key = {"source_hash": content_hash(base), "variant": dataclasses.asdict(variant)}
+    key = {"source_hash": base_hash, "variant": dataclasses.asdict(variant)}
     sidecar = path.with_suffix(".json")
     if path.is_file() and sidecar.is_file() and json.loads(sidecar.read_text()) == key:
         return path
@@ -92,15 +98,15 @@ def make_plan(spec: SweepSpec, out: Path) -> Plan:
     out = out.resolve()
     datasets: dict[tuple[str, Variant], tuple[str, str]] = {}  # -> (file or "", content hash)
     for task in spec.tasks:
-        _, base = load_dataset(_base_config(spec, task))
+        base_cfg = _base_config(spec, task)
+        _, base = load_dataset(base_cfg)
+        base_hash = content_hash(base)  # once per task: every variant derives from it
         for variant in spec.variants:
             if variant.kind == "original":
-                data_hash = content_hash(base)
-                datasets[task, variant] = (_base_config(spec, task).dataset, data_hash)
+                datasets[task, variant] = (base_cfg.dataset, base_hash)
             else:
-                path = _variant_file(spec, out, task, variant, base)
-                data_hash = json.loads(path.with_suffix(".json").read_text())["source_hash"]
-                datasets[task, variant] = (str(path), f"{data_hash}/{variant.slug}")
+                path = _variant_file(spec, out, task, variant, base, base_hash)
+                datasets[task, variant] = (str(path), f"{base_hash}/{variant.slug}")
     common = {"cpus": spec.cpus_per_run, "gpus": spec.gpus_per_run, "retries": spec.retries}
     critics: dict[str, Job] = {}
     runs = []
@@ -108,7 +114,7 @@ def make_plan(spec: SweepSpec, out: Path) -> Plan:
         file, data_hash = datasets[run.task, run.variant]
         cfg = dataclasses.replace(run.config, dataset=file)
         critics_dir = ""
-        if RELABEL_MODE[run.algo] != "none" and not cfg.critics_dir:
+        if RELABEL_MODE[run.algo] != "none":  # critics_dir is the sweep's own field
             seed = run.seed if spec.critics_seed is None else spec.critics_seed
             key = critics_key(cfg, data_hash, seed)
             folder = out / "critics" / f"{run.task}-{run.variant.slug}-{key}"
