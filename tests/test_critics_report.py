@@ -14,7 +14,7 @@ import pytest
 from cli_env import cli_env
 
 from cqdt.critics import CriticBank, train_cpq
-from cqdt.critics.report import critics_report, format_report, suffix_sums
+from cqdt.critics.report import critics_report, format_report
 from cqdt.data import toy
 from cqdt.data.tasks import get_task
 from cqdt.pipeline import cpq_config
@@ -41,13 +41,6 @@ def _walk(policy: object) -> tuple[float, float]:
         ret, cost = ret + float(g.reward[node, k]), cost + float(g.cost[node, k])
         node = int(g.succ[node, k])
     return ret, cost
-
-
-def test_suffix_sums_match_the_reference() -> None:
-    rng = np.random.default_rng(0)
-    values = rng.normal(size=50).astype(np.float32)
-    offsets = np.array([0, 1, 7, 7 + 30, 50])
-    np.testing.assert_allclose(suffix_sums(values, offsets), rtg_ref(values, offsets), rtol=1e-5)
 
 
 @pytest.mark.slow

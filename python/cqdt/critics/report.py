@@ -36,16 +36,6 @@ def _mean_std(x: np.ndarray) -> tuple[float, float]:
     return float(np.mean(x)), float(np.std(x))
 
 
-def suffix_sums(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """Per step, the sum of `values` from that step to its trajectory's end (float64)."""
-    v = np.asarray(values, dtype=np.float64)
-    total = np.cumsum(v[::-1])[::-1]  # sum to the dataset's end
-    ends = np.repeat(offsets[1:], np.diff(offsets))  # each step's trajectory end
-    after = np.concatenate([total, [0.0]])[ends]  # what lies beyond that end
-    out: np.ndarray = total - after
-    return out
-
-
 def policy_rows(
     bank: CriticBank, task: TaskSpec, *, episodes: int, seed: int, num_envs: int
 ) -> list[dict[str, Any]]:
@@ -96,14 +86,16 @@ def dataset_rows(
     bank: CriticBank, dataset: Mapping[str, np.ndarray], units: Units, seed: int = 0
 ) -> dict[str, Any]:
     """Monotonicity, sign, κ-selection error and Algorithm 2's relabel, in `units`."""
-    from cqdt.relabel import episode_offsets, relabel_dataset
+    from cqdt.relabel import episode_offsets, relabel_dataset, returns_to_go
     from cqdt.relabeled import KIND_RELABELED
 
     q_r, q_c = bank.evaluate(dataset, units=units)
     offsets = episode_offsets(dataset["terminals"], dataset["timeouts"])
     starts = offsets[:-1]
-    ctg = suffix_sums(dataset["costs"], offsets)
-    rtg = suffix_sums(dataset["rewards"], offsets)
+    # The same float32 suffix sums the relabel's plain label rows hold, so an unchanged
+    # step differs from its relabeled copy by exactly 0.
+    ctg = returns_to_go(dataset["costs"], offsets).astype(np.float64)
+    rtg = returns_to_go(dataset["rewards"], offsets).astype(np.float64)
     c0 = ctg[starts]
     order = np.argsort(bank.kappas)
     q0 = q_c[order][:, starts].astype(np.float64)  # [m, n_traj], κ ascending
