@@ -11,9 +11,10 @@ normalized cost C / κ for each κ (not OSRL's fixed training limit).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -100,6 +101,35 @@ def _rollout_round(
     return ret, cost, length
 
 
+@contextlib.contextmanager
+def _env_rounds(
+    make: Callable[[int], Any],
+    *,
+    episodes: int,
+    num_envs: int,
+    seed: int,
+    envs: list[Any] | None = None,
+) -> Iterator[list[tuple[list[Any], list[int]]]]:
+    """The rounds of an evaluation: (envs stepped together, their reset seeds) per round.
+
+    Episode e resets with `episode_seed(seed, e)` whoever steps it. Envs built here are
+    closed on exit; `envs` passed in are reused and left open.
+    """
+    if episodes < 1 or num_envs < 1:
+        raise ConfigError(f"episodes and num_envs must be >= 1, got {episodes}, {num_envs}")
+    pool = envs if envs is not None else [make(seed + i) for i in range(min(num_envs, episodes))]
+    rounds = []
+    for start in range(0, episodes, len(pool)):
+        ids = range(start, min(start + len(pool), episodes))
+        rounds.append((pool[: len(ids)], [episode_seed(seed, e) for e in ids]))
+    try:
+        yield rounds
+    finally:
+        if envs is None:
+            for env in pool:
+                env.close()
+
+
 def rollout(
     model: CDT,
     make: Callable[[int], Any],
@@ -117,33 +147,17 @@ def rollout(
 
     `envs` may pass already-built envs (reused across targets to skip pybullet start-up).
     """
-    if episodes < 1 or num_envs < 1:
-        raise ConfigError(f"episodes and num_envs must be >= 1, got {episodes}, {num_envs}")
     dev = torch.device(device)
-    was_training = model.training
-    model.eval()
-    pool = envs if envs is not None else [make(seed + i) for i in range(min(num_envs, episodes))]
-    out: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    try:
-        for start in range(0, episodes, len(pool)):
-            ids = range(start, min(start + len(pool), episodes))
-            seeds = [episode_seed(seed, e) for e in ids]
-            out.append(
-                _rollout_round(
-                    model,
-                    pool[: len(seeds)],
-                    seeds,
-                    target_return,
-                    target_cost,
-                    episode_len,
-                    dev,
-                )
-            )
-    finally:
-        model.train(was_training)
-        if envs is None:
-            for env in pool:
-                env.close()
+    with _env_rounds(make, episodes=episodes, num_envs=num_envs, seed=seed, envs=envs) as rounds:
+        was_training = model.training
+        model.eval()
+        try:
+            out = [
+                _rollout_round(model, batch, seeds, target_return, target_cost, episode_len, dev)
+                for batch, seeds in rounds
+            ]
+        finally:
+            model.train(was_training)
     return Episodes(*(np.concatenate([o[i] for o in out]) for i in range(3)))
 
 
@@ -159,18 +173,13 @@ def rollout_policy(
     """Run a Markov policy `obs [B, S] -> actions [B, A]` (CPQ's, a baseline's) for
     `episodes` episodes with the reset seeds `rollout` uses; also returns each episode's
     first observation [episodes, S] (where a critic's Q(s_0, π(s_0)) is read)."""
-    if episodes < 1 or num_envs < 1:
-        raise ConfigError(f"episodes and num_envs must be >= 1, got {episodes}, {num_envs}")
-    pool = [make(seed + i) for i in range(min(num_envs, episodes))]
     rets, costs, lengths, starts = [], [], [], []
-    try:
-        for start in range(0, episodes, len(pool)):
-            ids = range(start, min(start + len(pool), episodes))
-            envs = pool[: len(ids)]
+    with _env_rounds(make, episodes=episodes, num_envs=num_envs, seed=seed) as rounds:
+        for envs, seeds in rounds:
             obs = np.stack(
                 [
-                    np.asarray(env.reset(seed=episode_seed(seed, e))[0], np.float32).reshape(-1)
-                    for env, e in zip(envs, ids, strict=True)
+                    np.asarray(env.reset(seed=s)[0], np.float32).reshape(-1)
+                    for env, s in zip(envs, seeds, strict=True)
                 ]
             )
             starts.append(obs.copy())
@@ -192,9 +201,6 @@ def rollout_policy(
             rets.append(ret)
             costs.append(cost)
             lengths.append(length)
-    finally:
-        for env in pool:
-            env.close()
     episodes_out = Episodes(np.concatenate(rets), np.concatenate(costs), np.concatenate(lengths))
     return episodes_out, np.concatenate(starts)
 
