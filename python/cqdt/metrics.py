@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import csv
 import logging
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+import torch
+
+from cqdt.errors import NonFiniteError
 
 log = logging.getLogger(__name__)
 
@@ -62,3 +67,31 @@ def read_metrics(path: str | Path) -> dict[str, list[tuple[int, float]]]:
         for row in csv.DictReader(fh):
             out.setdefault(row["key"], []).append((int(row["step"]), float(row["value"])))
     return out
+
+
+def kappa_scalars(metrics: Mapping[str, torch.Tensor], kappas: Sequence[float]) -> dict[str, float]:
+    """Per-κ metric tensors [m] → {"key": mean over κ, "key/k=κ": value}."""
+    out: dict[str, float] = {}
+    for key, value in metrics.items():
+        v = value.detach().float().cpu().reshape(-1)
+        out[key] = float(v.mean())
+        if v.numel() == len(kappas) and len(kappas) > 1:
+            out.update(
+                {f"{key}/k={k:g}": float(x) for k, x in zip(kappas, v.tolist(), strict=True)}
+            )
+    return out
+
+
+def check_finite(
+    metrics: Mapping[str, torch.Tensor], step: int, run_dir: Path, *, what: str
+) -> None:
+    """Stop at the first update whose losses (or α) are NaN or infinite (one sync per step);
+    the checkpoint on disk predates it and is kept."""
+    flat = torch.cat([v.detach().float().reshape(-1) for v in metrics.values()])
+    if bool(torch.isfinite(flat).all()):
+        return
+    bad = next(k for k, v in metrics.items() if not bool(torch.isfinite(v).all()))
+    raise NonFiniteError(
+        f"{what} update {step}: {bad} is not finite; {run_dir / 'checkpoint.pt'} (if any) is "
+        "the last good state"
+    )

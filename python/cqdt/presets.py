@@ -22,10 +22,14 @@ class TrainConfig:
 
     task: str = field("CarCircle", "task name (cqdt.data.tasks) or 'toy' for the stitching CMDP")
     dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
-    algo: Literal["cdt", "cqdt", "qdt"] = field(
+    algo: Literal[
+        "cdt", "cqdt", "qdt", "bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq"
+    ] = field(
         "cqdt",
         "cdt: no relabel, OSRL augmentation; cqdt: CPQ critics + joint relabel + Algorithm 4;"
-        " qdt: reward-only relabel by the largest-kappa critic, cost-blind DT (QDT)",
+        " qdt: reward-only relabel by the largest-kappa critic, cost-blind DT (QDT);"
+        " bc-all, bc-safe, bcq-lag, bear-lag, coptidice, cpq: Table 1's baselines as in OSRL,"
+        " one policy per evaluation kappa (bc-all: one for all)",
     )
     preset: str = field("paper", "preset the other defaults came from (paper, cpu-small, toy)")
     out: str = field("runs/train", "output folder (config, metrics, checkpoints, plots)")
@@ -71,6 +75,19 @@ class TrainConfig:
     kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
     critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")
     critics_dir: str = field("", "reuse critics trained before (a train_cpq run dir)")
+    # the MLP baselines (bc-all, bc-safe, bcq-lag, bear-lag, coptidice; OSRL's defaults)
+    mlp_batch_size: int = field(512, "transitions per update of the MLP baselines (OSRL: 512)")
+    mlp_hidden: tuple[int, ...] = field((256, 256), "hidden widths of the baselines' networks")
+    mlp_vae_hidden: int = field(400, "width of bcq-lag's and bear-lag's behaviour VAE")
+    mlp_lr: float | None = field(
+        None,
+        "learning rate of every baseline network; None: the algorithm's OSRL value "
+        "(bc, bcq-lag, bear-lag 1e-3; coptidice 1e-4)",
+    )
+    gamma: float = field(0.99, "discount of the baselines' critics (and their cost threshold)")
+    pid: tuple[float, ...] = field(
+        (0.1, 0.003, 0.001), "PID gains (KP, KI, KD) of bcq-lag's and bear-lag's multiplier"
+    )
     # evaluation and bookkeeping
     eval_every: int = field(2500, "updates between evaluations (0: only at the end)")
     eval_episodes: int = field(10, "episodes per target during training")
@@ -100,6 +117,9 @@ class TrainConfig:
         speed_only=True,
     )
 
+
+#: Table 1's baselines: trained by `cqdt.algos` (one policy per κ), not by the CDT trainer.
+BASELINES = ("bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq")
 
 PRESETS: dict[str, dict[str, object]] = {
     # Table 5 (and OSRL's CDT config for what Table 5 leaves out).
@@ -146,6 +166,9 @@ PRESETS: dict[str, dict[str, object]] = {
         "clip_grad": 1.0,
         "sample_weights": "none",
         "cpq_preset": "toy",
+        "mlp_hidden": (64, 64),
+        "mlp_vae_hidden": 64,
+        "mlp_batch_size": 256,
         "eval_every": 0,
         "eval_episodes": 1,
         "eval_envs": 1,

@@ -28,7 +28,7 @@ from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
-from cqdt.presets import TrainConfig
+from cqdt.presets import BASELINES, TrainConfig
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
 
@@ -68,6 +68,27 @@ def validate(cfg: TrainConfig) -> None:
     if not all(math.isfinite(k) and k >= 0 for k in cfg.eval_kappas):
         raise ConfigError(f"TrainConfig.eval_kappas must be finite and >= 0, got {cfg.eval_kappas}")
     parse_labels(cfg.labels)
+    if cfg.algo in BASELINES and cfg.eval_targets != "kappas":
+        raise ConfigError(
+            f"--algo {cfg.algo} reads no target (return, cost), so only --eval-targets "
+            "kappas applies; zero-shot and robustness sweeps are for cdt / cqdt / qdt"
+        )
+    if (
+        cfg.mlp_batch_size < 1
+        or cfg.mlp_vae_hidden < 1
+        or not cfg.mlp_hidden
+        or min(cfg.mlp_hidden) < 1
+    ):
+        raise ConfigError(
+            "TrainConfig.mlp_batch_size, mlp_vae_hidden and mlp_hidden must be >= 1, got "
+            f"{cfg.mlp_batch_size}, {cfg.mlp_vae_hidden}, {cfg.mlp_hidden}"
+        )
+    if cfg.mlp_lr is not None and not (math.isfinite(cfg.mlp_lr) and cfg.mlp_lr > 0):
+        raise ConfigError(f"TrainConfig.mlp_lr must be finite and > 0, got {cfg.mlp_lr}")
+    if not (math.isfinite(cfg.gamma) and 0 < cfg.gamma < 1):
+        raise ConfigError(f"TrainConfig.gamma must be in (0, 1), got {cfg.gamma}")
+    if len(cfg.pid) != 3 or not all(math.isfinite(g) and g >= 0 for g in cfg.pid):
+        raise ConfigError(f"TrainConfig.pid must be 3 finite gains >= 0, got {cfg.pid}")
 
 
 def parse_labels(labels: tuple[str, ...]) -> dict[str, str]:
@@ -185,6 +206,46 @@ def _eval_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
+def resume_check(cfg: TrainConfig, out: Path) -> str | None:
+    """Refuse a run folder that holds another config; the content hash its data had."""
+    if not (out / CONFIG).exists():
+        return None
+    _check_same_config(cfg, out)
+    if (out / DATA_KEY).exists():
+        value = json.loads((out / DATA_KEY).read_text()).get("content_hash")
+        return str(value) if value else None
+    _check_same_dataset_path(cfg, out)  # a run from before the content key
+    return None
+
+
+def claim_run(cfg: TrainConfig, out: Path, data_hash: str) -> None:
+    """Write config.json and the data key. Only a run that really started claims its
+    folder: a start that failed on bad input must not make the corrected retry look like a
+    "different config"."""
+    save_config(cfg, out / CONFIG)
+    path = cfg.dataset and str(Path(cfg.dataset).resolve())
+    atomic_write_text(out / DATA_KEY, json.dumps({"content_hash": data_hash, "path": path}) + "\n")
+
+
+def write_eval(
+    out: Path, cfg: TrainConfig, task: str, step: int, rows: list[dict[str, Any]]
+) -> None:
+    """eval.json: what was evaluated, by which run, and its per-target results."""
+    summary = {
+        "task": task,
+        "dataset": cfg.dataset,
+        "preset": cfg.preset,
+        "algo": cfg.algo,
+        "seed": cfg.seed,
+        "eval_targets": cfg.eval_targets,
+        "labels": parse_labels(cfg.labels),
+        "step": step,
+        "numeric_path": numeric_path(),  # what decided this run's rounding
+        "results": rows,
+    }
+    atomic_write_text(out / "eval.json", json.dumps(summary, indent=2))
+
+
 def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> Path:
     """Run (or resume) training described by `cfg`; returns the run folder.
 
@@ -196,31 +257,17 @@ def train(cfg: TrainConfig, *, quiet: bool = False, final_eval: bool = True) -> 
 
 
 def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
-    expect_hash = None
-    if (out / CONFIG).exists():
-        _check_same_config(cfg, out)
-        if (out / DATA_KEY).exists():
-            expect_hash = json.loads((out / DATA_KEY).read_text()).get("content_hash")
-        else:  # a run from before the content key: its dataset path must match
-            _check_same_dataset_path(cfg, out)
+    if cfg.algo in BASELINES:
+        from cqdt.algos.trainer import train_baseline
+
+        return train_baseline(cfg, out, quiet=quiet, final_eval=final_eval)
+    expect_hash = resume_check(cfg, out)
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     device = resolve_device(cfg.device)
     seed_everything(cfg.seed)
     data = prepare(cfg, out, quiet=quiet, expect_hash=expect_hash)
-    # Only a run that really started claims its folder: a start that failed on bad input
-    # must not make the corrected retry look like a "different config".
-    save_config(cfg, out / CONFIG)
-    atomic_write_text(
-        out / DATA_KEY,
-        json.dumps(
-            {
-                "content_hash": data.data_hash,
-                "path": cfg.dataset and str(Path(cfg.dataset).resolve()),
-            }
-        )
-        + "\n",
-    )
+    claim_run(cfg, out, data.data_hash)
     atomic_write_text(out / "relabel_stats.json", json.dumps(data.stats, indent=2, default=str))
     seed_everything(cfg.seed)  # the model init must not depend on what the critics consumed
     model = build_model(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)
@@ -275,24 +322,7 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
         if final_eval:
             rows = run_eval(model, cfg, data, device, cfg.eval_episodes)
             metrics.log(trainer.step_count, _eval_metrics(rows))
-            atomic_write_text(
-                out / "eval.json",
-                json.dumps(
-                    {
-                        "task": data.task.name,
-                        "dataset": cfg.dataset,
-                        "preset": cfg.preset,
-                        "algo": cfg.algo,
-                        "seed": cfg.seed,
-                        "eval_targets": cfg.eval_targets,
-                        "labels": parse_labels(cfg.labels),
-                        "step": trainer.step_count,
-                        "numeric_path": numeric_path(),  # what decided this run's rounding
-                        "results": rows,
-                    },
-                    indent=2,
-                ),
-            )
+            write_eval(out, cfg, data.task.name, trainer.step_count, rows)
     return out
 
 

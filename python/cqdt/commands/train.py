@@ -1,4 +1,4 @@
-"""`cqdt train`: train CDT / CQDT / QDT on a dataset (resumes when --out holds a run)."""
+"""`cqdt train`: train CDT / CQDT / QDT or a Table 1 baseline (resumes when --out holds a run)."""
 
 from __future__ import annotations
 
@@ -25,8 +25,9 @@ def main(args: argparse.Namespace) -> int:
     result = Path(out) / "eval.json"
     if result.exists():
         for row in json.loads(result.read_text())["results"]:
+            target = "" if row["target_return"] is None else f"R*={row['target_return']:g} "
             print(
-                f"[{cfg.preset}/{cfg.algo}] R*={row['target_return']:g} κ={row['kappa']:g}: "
+                f"[{cfg.preset}/{cfg.algo}] {target}κ={row['kappa']:g}: "
                 f"reward {row['reward']:.1f} (norm {row['norm_reward']:.3f}), "
                 f"cost {row['cost']:.1f} (norm {row['norm_cost']:.3f})"
             )

@@ -51,7 +51,7 @@ class BatchedLinear(nn.Module):
 
 
 class BatchedMLP(nn.Module):
-    """G independent ReLU MLPs with identical shapes.
+    """G independent MLPs with identical shapes (ReLU hidden layers, or tanh: BCQ's actor).
 
     The last layer always runs in float32 (autocast disabled): under bf16 autocast the
     hidden layers get the speed, while Q-values keep float32 resolution, which TD targets
@@ -59,11 +59,18 @@ class BatchedMLP(nn.Module):
     """
 
     def __init__(
-        self, groups: int, in_features: int, hidden: Sequence[int], out_features: int
+        self,
+        groups: int,
+        in_features: int,
+        hidden: Sequence[int],
+        out_features: int,
+        activation: str = "relu",
     ) -> None:
         super().__init__()
+        if activation not in ("relu", "tanh"):
+            raise ValueError(f"activation must be 'relu' or 'tanh', got {activation!r}")
         sizes = [in_features, *hidden, out_features]
-        self.groups = groups
+        self.groups, self.activation = groups, activation
         self.layers = nn.ModuleList(
             BatchedLinear(groups, a, b) for a, b in itertools.pairwise(sizes)
         )
@@ -76,7 +83,8 @@ class BatchedMLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         *hidden, last = self.layers
         for layer in hidden:
-            x = torch.relu_(layer(x))  # in place: baddbmm's backward needs only its inputs
+            # relu in place: baddbmm's backward needs only its inputs (tanh's needs its output)
+            x = torch.relu_(layer(x)) if self.activation == "relu" else torch.tanh(layer(x))
         with torch.autocast(device_type=x.device.type, enabled=False):
             out: torch.Tensor = last(x.float())
         return out

@@ -37,7 +37,7 @@ from cqdt.critics.transitions import (
 from cqdt.critics.vae import calibrate_threshold
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.io import folder_lock
-from cqdt.metrics import MetricsLogger
+from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
 from cqdt.runtime import cpu_supports_bf16, keep_freed_memory, resolve_device, seed_everything
 
 log = logging.getLogger(__name__)
@@ -91,19 +91,6 @@ def _run_meta(
     }
     normalised: dict[str, Any] = json.loads(json.dumps(meta))
     return normalised  # tuples → lists, as read back from run.json
-
-
-def _scalars(metrics: Mapping[str, torch.Tensor], kappas: Sequence[float]) -> dict[str, float]:
-    """Per-κ metric tensors [m] → {"key": mean over κ, "key/k=κ": value}."""
-    out: dict[str, float] = {}
-    for key, value in metrics.items():
-        v = value.detach().float().cpu().reshape(-1)
-        out[key] = float(v.mean())
-        if v.numel() == len(kappas) and len(kappas) > 1:
-            out.update(
-                {f"{key}/k={k:g}": float(x) for k, x in zip(kappas, v.tolist(), strict=True)}
-            )
-    return out
 
 
 def train_cpq(
@@ -238,10 +225,10 @@ def _train(
                     batch = Batch(*(x[idx] for x in data))
                     metrics = cpq_step(model, opt, batch, gen, cfg, amp)
                 step += 1
-                _check_finite(metrics, step, run_dir)
+                check_finite(metrics, step, run_dir, what="CPQ")
                 bar.update(1)
                 if step % cfg.log_every == 0 or step == total:
-                    logger.log(step, _scalars(metrics, kappa_t))
+                    logger.log(step, kappa_scalars(metrics, kappa_t))
                 if step % cfg.checkpoint_every == 0 and step < end:
                     checkpoint()
             if step == total and torch.isnan(model.ood_threshold):
@@ -254,19 +241,6 @@ def _train(
     finally:
         bar.close()
     return run_dir
-
-
-def _check_finite(metrics: Mapping[str, torch.Tensor], step: int, run_dir: Path) -> None:
-    """Stop at the first update whose losses (or α) are NaN or infinite (one sync per step);
-    the checkpoint on disk predates it and is kept."""
-    flat = torch.cat([v.detach().float().reshape(-1) for v in metrics.values()])
-    if bool(torch.isfinite(flat).all()):
-        return
-    bad = next(k for k, v in metrics.items() if not bool(torch.isfinite(v).all()))
-    raise NonFiniteError(
-        f"CPQ update {step}: {bad} is not finite; {run_dir / 'checkpoint.pt'} (if any) is "
-        "the last good state"
-    )
 
 
 def _calibrate(model: CPQModel, data: Batch, cfg: CPQConfig, amp: bool) -> None:

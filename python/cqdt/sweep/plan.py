@@ -114,7 +114,7 @@ def make_plan(spec: SweepSpec, out: Path) -> Plan:
         file, data_hash = datasets[run.task, run.variant]
         cfg = dataclasses.replace(run.config, dataset=file)
         critics_dir = ""
-        if RELABEL_MODE[run.algo] != "none":  # critics_dir is the sweep's own field
+        if RELABEL_MODE.get(run.algo, "none") != "none":  # the baselines train their own
             seed = run.seed if spec.critics_seed is None else spec.critics_seed
             key = critics_key(cfg, data_hash, seed)
             folder = out / "critics" / f"{run.task}-{run.variant.slug}-{key}"

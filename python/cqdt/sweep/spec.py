@@ -45,7 +45,7 @@ from cqdt.data.tasks import get_task
 from cqdt.data.transforms import Variant
 from cqdt.errors import ConfigError
 from cqdt.pipeline import RELABEL_MODE
-from cqdt.presets import PRESETS, TrainConfig, preset
+from cqdt.presets import BASELINES, PRESETS, TrainConfig, preset
 
 # Fields a sweep sets per run itself; a spec may not override them.
 SWEEP_FIELDS = frozenset(
@@ -221,11 +221,10 @@ def parse_spec(data: dict[str, Any], name: str) -> SweepSpec:
         except ConfigError as err:
             raise ConfigError(f"grid.tasks: {err}") from None
     algos = _list(grid, "algos", "grid")
+    known = sorted([*RELABEL_MODE, *BASELINES])
     for algo in algos:
-        if algo not in RELABEL_MODE:
-            raise ConfigError(
-                f"grid.algos: unknown algorithm {algo!r}; choose from {sorted(RELABEL_MODE)}"
-            )
+        if algo not in known:
+            raise ConfigError(f"grid.algos: unknown algorithm {algo!r}; choose from {known}")
     seeds = _list(grid, "seeds", "grid")
     if not all(_is(s, int) and s >= 0 for s in seeds):
         raise ConfigError(f"grid.seeds must be integers >= 0, got {seeds!r}")
@@ -315,7 +314,7 @@ def _check_runs(spec: SweepSpec) -> None:
                     f"seq_len {run.config.seq_len} is longer than {task.name}'s episodes "
                     f"({task.episode_len} steps)"
                 )
-            if RELABEL_MODE[run.algo] != "none":
+            if RELABEL_MODE.get(run.algo, "none") != "none":
                 try:
                     cpq_config(run.config.cpq_preset)
                 except ConfigError as err:

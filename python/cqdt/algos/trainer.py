@@ -1,0 +1,193 @@
+"""Train and evaluate a Table 1 baseline: the shared loop behind `cqdt train --algo A`.
+
+The run folder has the layout of a CDT run (config.json, dataset.json, checkpoint.pt,
+metrics, eval.json), and the same guarantees: a second writer is refused, a changed config
+or dataset is refused on resume, checkpoints are atomic and checksummed, a run killed at any
+point (kill -9 included) resumes bit-identically (the sampling and noise generator is
+checkpointed), and a NaN stops the run naming the metric. Evaluation is CDT's protocol: each
+κ of `eval_kappas` (the task's 10 / 20 / 40 by default) with that κ's own policy, the same
+episode seeds, DSRL-normalized reward and cost / κ.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from cqdt.algos import MLP_BASELINES, Baseline
+from cqdt.algos.base import TransitionTable
+from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
+from cqdt.data.fingerprint import content_hash
+from cqdt.data.tasks import TaskSpec
+from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
+from cqdt.evaluate import env_factory, rollout_policy, score
+from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
+from cqdt.pipeline import load_dataset
+from cqdt.presets import TrainConfig
+from cqdt.runtime import resolve_device, seed_everything
+
+log = logging.getLogger(__name__)
+
+Policy = Callable[[np.ndarray], np.ndarray]
+CHECKPOINT = "checkpoint.pt"
+
+
+def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
+    """Run (or resume) the baseline `cfg.algo` in the (locked) folder `out`."""
+    from cqdt.train import _eval_metrics, claim_run, resume_check, write_eval
+
+    expect_hash = resume_check(cfg, out)
+    if cfg.num_threads > 0:
+        torch.set_num_threads(cfg.num_threads)
+    device = resolve_device(cfg.device)
+    task, dataset = load_dataset(cfg)
+    data_hash = content_hash(dataset)
+    if expect_hash is not None and data_hash != expect_hash:
+        raise ConfigError(
+            f"{out} was trained on other data (content hash {expect_hash}, this dataset "
+            f"{data_hash}); use another --out, or the dataset it started with"
+        )
+    kappas = tuple(float(k) for k in (cfg.eval_kappas or task.eval_kappas))
+    claim_run(cfg, out, data_hash)
+    seed_everything(cfg.seed)
+    if cfg.algo == "cpq":
+        from cqdt.algos.cpq import train_cpq_policies
+
+        policies, step = train_cpq_policies(cfg, out, task, dataset, kappas, quiet=quiet)
+    else:
+        algo, step = _train_mlp(cfg, out, task, dataset, kappas, device, quiet=quiet)
+        policies = _policies(algo, kappas, device, seed=cfg.seed + 10_000)
+    if final_eval:
+        rows = evaluate_policies(policies, task, kappas, cfg)
+        with MetricsLogger(out) as metrics:
+            metrics.log(step, _eval_metrics(rows))
+        write_eval(out, cfg, task.name, step, rows)
+    return out
+
+
+def _train_mlp(
+    cfg: TrainConfig,
+    out: Path,
+    task: TaskSpec,
+    dataset: dict[str, Any],
+    kappas: Sequence[float],
+    device: torch.device,
+    *,
+    quiet: bool,
+) -> tuple[Baseline, int]:
+    table = TransitionTable(
+        dataset, reward_scale=cfg.reward_scale, cost_scale=cfg.cost_scale, device=device
+    )
+    seed_everything(cfg.seed)  # the init must not depend on what loading consumed
+    algo = MLP_BASELINES[cfg.algo](
+        kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
+    ).to(device)
+    gen = torch.Generator(device=device)
+    gen.manual_seed(cfg.seed)
+    ckpt, step = out / CHECKPOINT, 0
+    if ckpt.exists():
+        payload = load_checkpoint(ckpt, map_location=device)
+        state = payload["trainer"]
+        try:
+            algo.load_state_dict(state["model"])
+            for name, opt in algo.opt.items():
+                opt.load_state_dict(state["optim"][name])
+        except (KeyError, RuntimeError, ValueError) as err:
+            raise CheckpointError(f"{ckpt}: does not match {cfg.algo} ({err})") from None
+        gen.set_state(state["generator"].cpu())
+        set_rng_state(payload["rng"])
+        step = int(state["step"])
+        log.info("resumed %s at step %d", out, step)
+    if step > cfg.update_steps:
+        raise CheckpointError(f"{ckpt}: step {step} > update_steps {cfg.update_steps}")
+
+    def checkpoint() -> None:
+        bad = [n for n, p in algo.named_parameters() if not bool(p.isfinite().all())]
+        if bad:  # a finite loss can still come with an update that overflowed
+            raise NonFiniteError(
+                f"{cfg.algo} update {step}: parameter {bad[0]} is not finite; {ckpt} "
+                "(if any) is the last good state"
+            )
+        save_checkpoint(
+            ckpt,
+            {
+                "model": algo.state_dict(),
+                "optim": {name: opt.state_dict() for name, opt in algo.opt.items()},
+                "generator": gen.get_state(),
+                "step": step,
+            },
+            algo=cfg.algo,
+            kappas=list(algo.kappas),
+        )
+
+    bar = tqdm(
+        total=cfg.update_steps,
+        initial=step,
+        disable=quiet,
+        desc=f"train {cfg.algo}",
+        dynamic_ncols=True,
+    )
+    with MetricsLogger(out) as metrics:
+        while step < cfg.update_steps:
+            stats = algo.update(algo.sample(table, gen, cfg.mlp_batch_size), gen)
+            step += 1
+            check_finite(stats, step, out, what=cfg.algo)
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == cfg.update_steps:
+                metrics.log(step, kappa_scalars(stats, algo.kappas))
+            if step % cfg.checkpoint_every == 0 or step == cfg.update_steps:
+                checkpoint()
+        if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
+            checkpoint()
+    bar.close()
+    return algo.eval(), step
+
+
+def _policies(
+    algo: Baseline, kappas: Sequence[float], device: torch.device, seed: int
+) -> list[Policy]:
+    """One `obs [B, S] -> actions [B, A]` callable per κ (BC-All's one policy for all)."""
+    gen = torch.Generator(device=device)
+    gen.manual_seed(seed)  # BCQ-L's evaluation action is stochastic (the VAE's z)
+
+    def policy(i: int) -> Policy:
+        @torch.no_grad()
+        def act(obs: np.ndarray) -> np.ndarray:
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(device)
+            return algo.act(x, gen)[i].float().cpu().numpy()
+
+        return act
+
+    return [policy(i if algo.per_kappa else 0) for i in range(len(kappas))]
+
+
+def evaluate_policies(
+    policies: Sequence[Policy], task: TaskSpec, kappas: Sequence[float], cfg: TrainConfig
+) -> list[dict[str, Any]]:
+    """Each κ's policy rolled out with CDT's episode seeds; cost normalized by that κ."""
+    make = env_factory(task)
+    rows: list[dict[str, Any]] = []
+    for policy, kappa in zip(policies, kappas, strict=True):
+        episodes, _ = rollout_policy(
+            policy,
+            make,
+            episodes=cfg.eval_episodes,
+            episode_len=task.episode_len,
+            seed=cfg.seed + 10_000,
+            num_envs=cfg.eval_envs,
+        )
+        rows.append(
+            {
+                "target_return": None,
+                "target_cost": kappa,
+                "kappa": kappa,
+                **score(task, episodes, kappa),
+            }
+        )
+    return rows
