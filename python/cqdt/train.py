@@ -338,6 +338,11 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[CDT, TrainCon
     """The trained model (eval mode) and config of a run folder."""
     run = Path(run_dir)
     cfg = load_config(TrainConfig, run / CONFIG)
+    if cfg.algo in BASELINES:
+        raise ConfigError(
+            f"{run} is a {cfg.algo} run, not a decision transformer: its scores are in "
+            "eval.json; load its policy with cqdt.algos.trainer.load_baseline"
+        )
     payload = load_checkpoint(run / CHECKPOINT)
     kwargs = payload["extra"].get("model_kwargs")
     if not isinstance(kwargs, dict):

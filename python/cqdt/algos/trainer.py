@@ -149,6 +149,32 @@ def _train_mlp(
     return algo.eval(), step
 
 
+def load_baseline(run_dir: str | Path, device: str = "cpu") -> tuple[Baseline, TrainConfig]:
+    """The trained baseline (eval mode) and config of a `cqdt train --algo A` run folder."""
+    from cqdt.config import load_config
+    from cqdt.train import CONFIG
+
+    run = Path(run_dir)
+    cfg = load_config(TrainConfig, run / CONFIG)
+    if cfg.algo not in MLP_BASELINES:
+        raise ConfigError(f"{run} is a {cfg.algo} run, not an MLP baseline")
+    payload = load_checkpoint(run / CHECKPOINT)
+    dev = resolve_device(device)
+    task, dataset = load_dataset(cfg)
+    table = TransitionTable(
+        dataset, reward_scale=cfg.reward_scale, cost_scale=cfg.cost_scale, device=dev
+    )
+    kappas = payload["extra"].get("kappas") or list(cfg.eval_kappas or task.eval_kappas)
+    algo = MLP_BASELINES[cfg.algo](
+        kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
+    ).to(dev)
+    try:
+        algo.load_state_dict(payload["trainer"]["model"])
+    except RuntimeError as err:
+        raise CheckpointError(f"{run / CHECKPOINT}: does not match {cfg.algo} ({err})") from None
+    return algo.eval(), cfg
+
+
 def _policies(
     algo: Baseline, kappas: Sequence[float], device: torch.device, seed: int
 ) -> list[Policy]:
