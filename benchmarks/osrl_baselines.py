@@ -25,7 +25,6 @@ Usage: OSRL_SRC=/path/to/OSRL python benchmarks/osrl_baselines.py [--speed] [--b
 from __future__ import annotations
 
 import argparse
-import copy
 import importlib.util
 import json
 import os
@@ -391,6 +390,20 @@ def seconds_per_update(step: Any, repeats: int) -> float:
     return best
 
 
+def time_updates(
+    algo: str, osrl: dict[str, Any], table: TransitionTable, b: Transitions, repeats: int
+) -> dict[str, float]:
+    """Seconds per update: OSRL (1 κ), ours (1 κ), ours (3 κ at once)."""
+    theirs, ours = build_pair(algo, osrl, table)
+    _, ours3 = build_pair(algo, osrl, table, m=3)
+    gen = torch.Generator().manual_seed(0)
+    return {
+        "osrl": seconds_per_update(lambda: osrl_step(algo, theirs, b), repeats),
+        "ours": seconds_per_update(lambda: ours.update(b, gen), repeats),
+        "ours_m3": seconds_per_update(lambda: ours3.update(b, gen), repeats),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -426,19 +439,10 @@ def main() -> None:
         idx = torch.from_numpy(np.random.default_rng(1).integers(0, len(table), args.batch))
         b = table.gather(idx)
         for algo in algos:
-            theirs, ours = build_pair(algo, osrl, table)
-            _, ours3 = build_pair(algo, osrl, table, m=3)
-            gen = torch.Generator().manual_seed(0)
-            t_osrl = seconds_per_update(lambda: osrl_step(algo, theirs, b), args.repeats)
-            t_ours = seconds_per_update(lambda: ours.update(b, gen), args.repeats)
-            t_ours3 = seconds_per_update(lambda: ours3.update(b, gen), args.repeats)
-            report["ours_vs_osrl"][algo] = t_osrl / t_ours
-            report["ours_m3_per_kappa"][algo] = t_osrl / (t_ours3 / 3)
-            report.setdefault("seconds", {})[algo] = {
-                "osrl": t_osrl,
-                "ours": t_ours,
-                "ours_m3": t_ours3,
-            }
+            times = time_updates(algo, osrl, table, b, args.repeats)
+            report["ours_vs_osrl"][algo] = times["osrl"] / times["ours"]
+            report["ours_m3_per_kappa"][algo] = times["osrl"] / (times["ours_m3"] / 3)
+            report.setdefault("seconds", {})[algo] = times
     print(json.dumps(report, indent=2))
 
 

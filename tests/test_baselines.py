@@ -230,3 +230,65 @@ def test_bad_baseline_config_is_named(field: str, value: Any, tmp_path: Path) ->
     with pytest.raises(ConfigError, match=field):
         train(cfg, quiet=True)
     assert not (tmp_path / "config.json").exists()
+
+
+@pytest.fixture(scope="module")
+def bcq_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("bcq") / "run"
+    opts = {
+        **TINY,
+        "task": "toy",
+        "algo": "bcq-lag",
+        "update_steps": 30,
+        "eval_kappas": (10.0, 60.0),
+    }
+    return train(preset("toy", out=str(out), **opts), quiet=True, final_eval=False)
+
+
+def test_lagrangian_critics_units_by_hand(bcq_run: Path) -> None:
+    from cqdt.algos.critics import LagrangianCritics, load_value_functions
+    from cqdt.data.toy import generate_toy_dataset
+
+    data = generate_toy_dataset()
+    bank = load_value_functions(bcq_run)
+    assert isinstance(bank, LagrangianCritics) and bank.kappas == (10.0, 60.0)
+    q_r, q_c = bank.raw_q(data["observations"], data["actions"])
+    lit_r, lit_c = bank.evaluate(data, units="literal")
+    assert np.allclose(lit_r, q_r / 0.05) and np.allclose(lit_c, q_c / 0.05)  # toy scales
+    hor_r, hor_c = bank.evaluate(data, units="horizon")
+    gamma = 0.99
+    n = np.tile(np.arange(5, 0, -1), len(q_r[0]) // 5).astype(np.float64)  # 5-step episodes
+    w_r = (1 - gamma**n) / (1 - gamma)  # the reward critic stops at every end
+    assert np.allclose(hor_r, q_r / 0.05 * n / w_r, rtol=1e-5)
+    assert np.allclose(hor_c, q_c / 0.05 * n * (1 - gamma), rtol=1e-5)  # the cost one never does
+    act = bank.policy(1)(data["observations"][:4])
+    assert act.shape == (4, 3) and np.abs(act).max() <= 1.0
+
+
+def test_value_functions_of_an_empty_folder_are_refused(tmp_path: Path) -> None:
+    from cqdt.algos.critics import load_value_functions
+
+    with pytest.raises(ConfigError, match="holds no critics"):
+        load_value_functions(tmp_path)
+
+
+@pytest.mark.parametrize("critics", ["bcq-lag", "bear-lag"])
+def test_cqdt_relabels_with_lagrangian_critics(critics: str, tmp_path: Path) -> None:
+    """BCQL-CDT / BEARL-CDT: the critics are a baseline run under the run's critics/."""
+    import json
+
+    cfg = preset(
+        "toy",
+        **TINY,
+        task="toy",
+        algo="cqdt",
+        critics=critics,
+        update_steps=20,
+        kappas=(10.0, 60.0),
+        out=str(tmp_path / "run"),
+    )
+    run = train(cfg, quiet=True, final_eval=False)
+    saved = json.loads((run / "critics" / "config.json").read_text())
+    assert saved["algo"] == critics and saved["eval_kappas"] == [10.0, 60.0]
+    stats = json.loads((run / "relabel_stats.json").read_text())
+    assert stats["mode"] == "joint" and sum(stats["kappa_histogram"]) == stats["trajectories_in"]

@@ -141,11 +141,19 @@ def train_critics(
     seed: int,
     quiet: bool = False,
 ) -> Path:
-    """Train (or resume, or find finished) the CPQ bank a run of `cfg` relabels with.
+    """Train (or resume, or find finished) the critics a run of `cfg` relabels with.
 
-    What it depends on: the dataset, `critic_kappas`, the CPQ preset, the episode length,
-    the seed and the device; a sweep shares one bank among the runs that agree on those.
+    `cfg.critics` picks them: CPQ (a `train_cpq` run) or BCQ-L / BEAR-L (a `cqdt train
+    --algo` run with one policy per critic κ). What they depend on: the dataset,
+    `critic_kappas`, the critic algorithm's config, the episode length, the seed and the
+    device; a sweep shares one bank among the runs that agree on those.
     """
+    if cfg.critics != "cpq":
+        from cqdt.train import train
+
+        return train(
+            baseline_critics_config(cfg, task, run_dir, seed), quiet=quiet, final_eval=False
+        )
     from cqdt.critics import train_cpq
 
     return Path(
@@ -162,17 +170,51 @@ def train_critics(
     )
 
 
+#: The fields of a TrainConfig that a BCQ-L / BEAR-L critic run depends on.
+BASELINE_CRITIC_FIELDS = (
+    "task",
+    "dataset",
+    "device",
+    "update_steps",
+    "mlp_batch_size",
+    "mlp_hidden",
+    "mlp_vae_hidden",
+    "mlp_lr",
+    "gamma",
+    "pid",
+    "reward_scale",
+    "cost_scale",
+    "checkpoint_every",
+    "log_every",
+    "num_threads",
+)
+
+
+def baseline_critics_config(cfg: TrainConfig, task: TaskSpec, out: Path, seed: int) -> TrainConfig:
+    """The `cqdt train --algo bcq-lag|bear-lag` run behind BCQL-CDT / BEARL-CDT: one policy
+    per critic κ, the run's own budget and mlp_* options, no evaluation."""
+    values = {name: getattr(cfg, name) for name in BASELINE_CRITIC_FIELDS}
+    return TrainConfig(
+        **values,
+        algo=cfg.critics,
+        preset=cfg.preset,
+        seed=seed,
+        out=str(out),
+        eval_kappas=critic_kappas(cfg, task),
+    )
+
+
 def critic_values(
     cfg: TrainConfig, task: TaskSpec, dataset: dict[str, np.ndarray], out: Path, quiet: bool
 ) -> tuple[np.ndarray, np.ndarray, Path]:
-    """Train (or reuse) the CPQ critic bank and evaluate Q_r, Q_c [m, N] on the dataset."""
-    from cqdt.critics import CriticBank
+    """Train (or reuse) the critic bank and evaluate Q_r, Q_c [m, N] on the dataset."""
+    from cqdt.algos.critics import load_value_functions
 
     if cfg.critics_dir:
         run_dir = Path(cfg.critics_dir)
     else:
         run_dir = train_critics(cfg, task, dataset, out / "critics", seed=cfg.seed, quiet=quiet)
-    bank = CriticBank.load(run_dir)
+    bank = load_value_functions(run_dir)
     q_r, q_c = bank.evaluate(dataset, units=cfg.critic_units)
     if cfg.algo == "qdt":  # QDT's one reward critic: the least constrained of the bank
         row = int(np.argmax(bank.kappas))

@@ -71,6 +71,11 @@ class TrainConfig:
     )
     window: Literal["osrl", "full"] = field("osrl", "osrl: any start, right-padded; full: no pads")
     # critics (cqdt / qdt)
+    critics: Literal["cpq", "bcq-lag", "bear-lag"] = field(
+        "cpq",
+        "value functions of the relabeling: cpq (CQDT), or the Lagrangian baselines' critics"
+        " (bcq-lag: BCQL-CDT, bear-lag: BEARL-CDT), trained with the mlp_* options",
+    )
     cpq_preset: str = field("paper", "CPQ preset for the critics (cqdt.critics)")
     kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
     critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")

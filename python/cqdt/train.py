@@ -206,6 +206,17 @@ def _eval_metrics(rows: list[dict[str, float]]) -> dict[str, float]:
     return out
 
 
+def final_step(cfg: TrainConfig) -> int:
+    """The update count a finished run of `cfg` records in eval.json (CPQ: its preset's
+    VAE and CPQ steps; everything else: update_steps)."""
+    if cfg.algo == "cpq":
+        from cqdt.pipeline import cpq_config
+
+        cpq = cpq_config(cfg.cpq_preset)
+        return int(cpq.vae_steps + cpq.update_steps)
+    return cfg.update_steps
+
+
 def resume_check(cfg: TrainConfig, out: Path) -> str | None:
     """Refuse a run folder that holds another config; the content hash its data had."""
     if not (out / CONFIG).exists():

@@ -46,6 +46,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="paper",
         help="base config; single options below override it",
     )
+    parser.add_argument(
+        "--critics",
+        choices=("cpq", "bcq-lag", "bear-lag"),
+        default="cpq",
+        help="which algorithm's critics: cpq (CQDT), or BCQ-L / BEAR-L's (BCQL-CDT, "
+        "BEARL-CDT; needs --task, trains `cqdt train --algo` with --preset's mlp options "
+        "and update_steps; the CPQ options below do not apply)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="seed of init, batches and noise")
     parser.add_argument("--device", default="auto", help="auto, cpu, cuda or cuda:N")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -74,6 +82,8 @@ def main(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.critics != "cpq":
+        return _lagrangian_critics(args)
     cfg = from_namespace(CPQConfig, args, base=CPQConfig.preset(args.preset))
     task = None
     if args.task:
@@ -105,4 +115,31 @@ def main(args: argparse.Namespace) -> int:
 
         report, _, _ = write_critics_report(run_dir, dataset, task, seed=args.seed)
         print(format_report(report))
+    return 0
+
+
+def _lagrangian_critics(args: argparse.Namespace) -> int:
+    """BCQ-L / BEAR-L critics for the κ list: a `cqdt train --algo` run, not evaluated."""
+    from cqdt.errors import ConfigError
+    from cqdt.presets import preset
+    from cqdt.train import train
+
+    if not args.task:
+        raise ConfigError(f"--critics {args.critics} needs --task (dimensions, horizon, kappas)")
+    from cqdt.data.tasks import get_task
+
+    task = get_task(args.task)
+    kappas = tuple(args.kappas) if args.kappas is not None else task.cpq_kappas
+    cfg = preset(
+        args.preset,
+        task=task.name,
+        dataset=args.dataset,
+        algo=args.critics,
+        eval_kappas=kappas,
+        seed=args.seed,
+        device=args.device,
+        out=args.out,
+        num_threads=args.threads or 0,
+    )
+    print(train(cfg, quiet=args.quiet, final_eval=False))
     return 0

@@ -39,7 +39,11 @@ def is_done(job: dict[str, Any]) -> bool:
             result = json.loads((folder / "eval.json").read_text())
         except (FileNotFoundError, json.JSONDecodeError):
             return False
-        return bool(result.get("step") == job["config"]["update_steps"])
+        from cqdt.config import from_dict
+        from cqdt.presets import TrainConfig
+        from cqdt.train import final_step
+
+        return bool(result.get("step") == final_step(from_dict(TrainConfig, job["config"])))
     return read_status(folder).get("state") == "done"
 
 
@@ -76,7 +80,7 @@ def _attempt(job: dict[str, Any]) -> None:
     folder = train_critics(
         cfg, task, dataset, Path(job["dir"]), seed=job["critics_seed"], quiet=True
     )
-    if not (folder / REPORT_JSON).exists():  # the bank's calibration, once
+    if cfg.critics == "cpq" and not (folder / REPORT_JSON).exists():  # its calibration, once
         try:  # a diagnostic: its failure is recorded, the bank itself stays good
             write_critics_report(
                 folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs

@@ -30,7 +30,13 @@ from cqdt.data.fingerprint import content_hash
 from cqdt.data.tasks import get_task
 from cqdt.data.transforms import Variant
 from cqdt.io import atomic_write_text
-from cqdt.pipeline import RELABEL_MODE, cpq_config, critic_kappas, load_dataset
+from cqdt.pipeline import (
+    RELABEL_MODE,
+    baseline_critics_config,
+    cpq_config,
+    critic_kappas,
+    load_dataset,
+)
 from cqdt.presets import TrainConfig
 from cqdt.sweep.spec import SweepSpec
 
@@ -85,10 +91,14 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
         "data": data_hash,
         "kappas": list(critic_kappas(cfg, task)),
         "cpq": to_dict(cpq_config(cfg.cpq_preset)),
+        "critics": cfg.critics,
         "episode_len": task.episode_len,
         "seed": seed,
         "device": cfg.device,
     }
+    if cfg.critics != "cpq":  # the Lagrangian baselines' critics: their own config
+        baseline = baseline_critics_config(cfg, task, Path(), seed)
+        payload["cpq"] = {k: v for k, v in to_dict(baseline).items() if k not in ("out", "dataset")}
     text = json.dumps(payload, sort_keys=True, default=str)
     return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
 

@@ -1,0 +1,130 @@
+"""BCQ-L's and BEAR-L's critics as CQDT's value functions (the paper's BCQL-CDT and BEARL-CDT).
+
+`LagrangianCritics` gives what `CriticBank` gives for CPQ, so the relabeling takes either:
+`kappas`, `evaluate(dataset, units)` (Q_r, Q_c [m, N] in undiscounted RTG/CTG units) and
+`policy(i)`. The values are the double ensembles' min, as the algorithms bootstrap their
+actors with. Unit conversion follows each critic's own targets (`cqdt.critics.units`):
+the reward critic stops at every trajectory end (OSRL counts timeouts as done), the cost
+critic never stops (OSRL's y_c = c + γ·Q_c' has no done mask), so its value covers the
+infinite discounted horizon 1/(1 − γ) everywhere.
+
+`load_value_functions(dir)` opens either kind of run: a `train_cpq` folder (run.json) or a
+`cqdt train --algo bcq-lag|bear-lag` folder (config.json).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Literal, Protocol
+
+import numpy as np
+import torch
+
+from cqdt.algos.base import Baseline, double_q_min
+from cqdt.critics.transitions import check_arrays, check_dims
+from cqdt.critics.units import Units, horizon_factor, to_rtg_units, trajectory_positions
+from cqdt.errors import ConfigError
+from cqdt.presets import TrainConfig
+
+CRITIC_ALGOS = ("bcq-lag", "bear-lag")
+
+
+class ValueFunctions(Protocol):
+    """What CQDT's relabeling reads from a critic run, whichever algorithm trained it."""
+
+    kappas: tuple[float, ...]
+
+    def evaluate(
+        self, dataset: Mapping[str, Any], units: Units = "horizon"
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]: ...
+
+
+class LagrangianCritics:
+    """The m (Q_r, Q_c) pairs of a BCQ-L or BEAR-L run (one per κ)."""
+
+    def __init__(self, algo: Baseline, cfg: TrainConfig) -> None:
+        if cfg.algo not in CRITIC_ALGOS:
+            raise ConfigError(f"{cfg.algo} has no critics to relabel with; use {CRITIC_ALGOS}")
+        self.algo, self.cfg = algo.eval().requires_grad_(False), cfg
+        self.kappas: tuple[float, ...] = algo.kappas
+        self.device = next(algo.parameters()).device
+
+    @classmethod
+    def load(cls, run_dir: str | Path, device: str = "cpu") -> LagrangianCritics:
+        from cqdt.algos.trainer import load_baseline
+
+        return cls(*load_baseline(run_dir, device))
+
+    @torch.no_grad()
+    def raw_q(
+        self, obs: np.ndarray, act: np.ndarray, batch_size: int = 16384
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Critic-unit (scaled, discounted) min Q_r, Q_c: float32 [m, N] each."""
+        m, n = len(self.kappas), obs.shape[0]
+        q_r = np.empty((m, n), dtype=np.float32)
+        q_c = np.empty((m, n), dtype=np.float32)
+        critic_r, critic_c = self.algo.critic_r, self.algo.critic_c
+        for lo in range(0, n, batch_size):
+            o = torch.from_numpy(obs[lo : lo + batch_size]).to(self.device)
+            a = torch.from_numpy(act[lo : lo + batch_size]).to(self.device)
+            a = a.unsqueeze(0).expand(m, *a.shape)
+            q_r[:, lo : lo + batch_size] = double_q_min(critic_r(o, a)).cpu().numpy()
+            q_c[:, lo : lo + batch_size] = double_q_min(critic_c(o, a)).cpu().numpy()
+        return q_r, q_c
+
+    def evaluate(
+        self,
+        dataset: Mapping[str, Any],
+        units: Units = "horizon",
+        *,
+        tail: Literal["error", "open"] = "error",
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Q_r(s_t, a_t), Q_c(s_t, a_t) for every step and κ in RTG/CTG units, [m, N]."""
+        if units not in ("literal", "horizon"):
+            raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
+        arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
+        check_dims(arrays, self.algo.obs_dim, self.algo.act_dim, "the critic checkpoint")
+        gamma = self.cfg.gamma
+        f_r = f_c = None
+        if units == "horizon":
+            _, remaining, _ = trajectory_positions(
+                arrays["terminals"], arrays["timeouts"], tail=tail
+            )
+            no_end = np.zeros(remaining.shape, bool)
+            f_r = horizon_factor(remaining, no_end, gamma, bootstrap_timeouts=False)
+            f_c = horizon_factor(remaining, no_end, gamma, bootstrap_timeouts=True)
+        q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"])
+        return (
+            to_rtg_units(q_r, scale=self.cfg.reward_scale, units=units, factor=f_r),
+            to_rtg_units(q_c, scale=self.cfg.cost_scale, units=units, factor=f_c),
+        )
+
+    def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:
+        """κ_i's evaluation policy, obs f32 [B, S] -> [B, A] (BCQ-L's draws its own z)."""
+        m = len(self.kappas)
+        if not -m <= kappa_index < m:
+            raise IndexError(f"kappa_index {kappa_index} out of range for {m} cost limits")
+        gen = torch.Generator(device=self.device).manual_seed(0)
+        i = kappa_index % m
+
+        @torch.no_grad()
+        def act(obs: np.ndarray) -> np.ndarray:
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
+            return self.algo.act(x, gen)[i].float().cpu().numpy()
+
+        return act
+
+
+def load_value_functions(run_dir: str | Path, device: str = "cpu") -> ValueFunctions:
+    """A CPQ bank (`train_cpq` folder) or a BCQ-L / BEAR-L run's critics."""
+    from cqdt.critics import CriticBank
+
+    run = Path(run_dir)
+    if (run / "run.json").exists():
+        return CriticBank.load(run, device)
+    if (run / "config.json").exists():
+        return LagrangianCritics.load(run, device)
+    raise ConfigError(f"{run} holds no critics (neither a train_cpq run.json nor a config.json)")
