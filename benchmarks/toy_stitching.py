@@ -25,7 +25,7 @@ from typing import Any
 
 parser = argparse.ArgumentParser(description="toy stitching claims per seed")
 parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
-parser.add_argument("--algos", nargs="+", default=["cqdt", "cdt", "qdt"])
+parser.add_argument("--algos", nargs="+", default=["cqdt", "cdt", "qdt-cpq"])
 parser.add_argument("--steps", type=int, default=1000, help="CDT updates per run")
 parser.add_argument("--jobs", type=int, default=2, help="runs side by side")
 parser.add_argument("--shared-critics", action="store_true", help="one bank (seed 0) for all")

@@ -292,3 +292,41 @@ def test_cqdt_relabels_with_lagrangian_critics(critics: str, tmp_path: Path) -> 
     assert saved["algo"] == critics and saved["eval_kappas"] == [10.0, 60.0]
     stats = json.loads((run / "relabel_stats.json").read_text())
     assert stats["mode"] == "joint" and sum(stats["kappa_histogram"]) == stats["trajectories_in"]
+
+
+def test_qdt_rule_by_hand() -> None:
+    """R̂_{T-1} = r_{T-1}; R̂_t = r_t + max(R̂_{t+1}, V(s_{t+1})), with q_r[t] = V(s_t)."""
+    from cqdt.relabel import joint_relabel
+
+    rewards = np.array([1, 2, 3, 1, 1], np.float32)
+    v = np.array([10, 0, 5, 0, 9], np.float32)  # two trajectories: steps 0-2 and 3-4
+    offsets = np.array([0, 3, 5], np.int64)
+    zeros = np.zeros(5, np.float32)
+    rtg, ctg = joint_relabel(rewards, zeros, v, zeros, offsets, reward_only=True)
+    # first: R̂2 = 3, R̂1 = 2 + max(3, 5) = 7, R̂0 = 1 + max(7, 0) = 8; second: 1, 1 + max(1, 9)
+    assert rtg.tolist() == [8, 7, 3, 10, 1]
+    assert ctg.tolist() == [0, 0, 0, 0, 0]  # CTG untouched (all costs are 0 here)
+
+
+def test_qdt_relabels_with_cql_state_values(tmp_path: Path) -> None:
+    """Faithful QDT: a CQL run under critics/, its V(s) as the one critic row."""
+    import json
+
+    from cqdt.algos.critics import CQLValues, load_value_functions
+    from cqdt.data.toy import generate_toy_dataset
+
+    cfg = preset("toy", **TINY, task="toy", algo="qdt", update_steps=20, out=str(tmp_path / "q"))
+    run = train(cfg, quiet=True, final_eval=False)
+    assert json.loads((run / "critics" / "config.json").read_text())["algo"] == "cql"
+    stats = json.loads((run / "relabel_stats.json").read_text())
+    assert stats["mode"] == "reward_only" and stats["pf_method"] == "none"
+    values = load_value_functions(run / "critics")
+    assert isinstance(values, CQLValues)
+    data = generate_toy_dataset()
+    first, _ = values.evaluate(data, units="literal")
+    again, zeros = values.evaluate(data, units="literal")
+    assert first.shape == (1, 1500) and np.array_equal(first, again) and not zeros.any()
+    algo = values.algo
+    obs = torch.from_numpy(data["observations"])
+    v = algo.state_value(obs, torch.Generator().manual_seed(0))  # type: ignore[operator]
+    assert np.allclose(first[0] * 0.05, v.numpy(), atol=1e-6)  # toy reward scale

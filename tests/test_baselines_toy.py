@@ -8,7 +8,9 @@ random policy gets 17.1 at cost 25.7 (exact, by enumeration). Claims, measured a
 
 * BC-All / BC-Safe: within 0.06 of their per-node means on every node with >= 5 rows;
   BC-Safe is at cost <= κ on every seed;
-* BEAR-L and COptiDICE: cost <= κ and return >= random + 1.9 (19.0) on every seed;
+* BEAR-L and COptiDICE: cost <= κ and return >= random + 1.9 (19.0) on every seed; CQL
+  (unconstrained, QDT's critic) too: being conservative, it stays on the data's best path
+  and never takes the highway (the unconstrained optimum, 25 at cost 60);
 * BCQ-L: measured unsafe on 2 of 3 seeds (its evaluation action is stochastic through the
   VAE's z, and its PID multiplier is still rising at 1500 updates); the test holds it to
   what it does reach: return above random's by 0.5 on every seed, at a mean cost below
@@ -74,7 +76,7 @@ def _run(job: tuple[str, int, str]) -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def results(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, Any]]:
     out = str(tmp_path_factory.mktemp("toy_baselines"))
-    jobs = [(a, s, out) for a in ("bcq-lag", "bear-lag", "coptidice") for s in SEEDS]
+    jobs = [(a, s, out) for a in ("bcq-lag", "bear-lag", "coptidice", "cql") for s in SEEDS]
     jobs += [(a, s, out) for a in ("bc-all", "bc-safe") for s in BC_SEEDS]
     with mp.get_context("spawn").Pool(2) as pool:
         return pool.map(_run, jobs)
@@ -120,7 +122,7 @@ def test_bc_all_and_bc_safe_fit_their_own_data(results: list[dict[str, Any]]) ->
         assert row["cost"] <= KAPPA, row
 
 
-@pytest.mark.parametrize("algo", ["bear-lag", "coptidice"])
+@pytest.mark.parametrize("algo", ["bear-lag", "coptidice", "cql"])
 def test_safe_and_better_than_random(results: list[dict[str, Any]], algo: str) -> None:
     r_random, _ = random_policy_value()
     for row in _rows(results, algo):

@@ -38,7 +38,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.numeric]
 SEEDS = (0, 1, 2, 3, 4)
 #: CDT needs no critics, so it gets twice the seeds: its hit rate is the noisy one.
 CDT_SEEDS = tuple(range(10))
-ALGOS = ("cqdt", "cdt", "qdt")
+ALGOS = ("cqdt", "cdt", "qdt-cpq")
 #: CDT misses the safe optimum (>= 95% of R* at cost <= κ) on at least this many seeds,
 CDT_MISSES = 2
 #: and its mean return stays this far below R* (measured: 17.9, i.e. 2.1 below).
@@ -120,8 +120,8 @@ def test_cdt_alone_misses_the_stitched_optimum_on_some_seeds(toy_results: dict[s
 
 
 def test_reward_only_qdt_exceeds_the_limit(toy_results: dict[str, Any]) -> None:
-    _, cost = _returns_costs(toy_results["qdt"], prefix="top_")
-    assert cost.mean() >= KAPPA + QDT_MARGIN, toy_results["qdt"]
+    _, cost = _returns_costs(toy_results["qdt-cpq"], prefix="top_")
+    assert cost.mean() >= KAPPA + QDT_MARGIN, toy_results["qdt-cpq"]
 
 
 def test_every_seeds_critics_are_close_on_the_optimal_path(toy_results: dict[str, Any]) -> None:

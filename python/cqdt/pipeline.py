@@ -3,9 +3,14 @@
 - `cdt`:  no relabel, OSRL's PF augmentation (`mode="none", pf_method="osrl"`).
 - `cqdt`: CPQ critics for every κ, κ selection and the joint backward relabel, then the
   paper's PF augmentation (`mode="joint", pf_method="paper"`); `--separate` is Ablation 1.
-- `qdt`:  QDT (Yamagata et al. 2023), the paper's Figure 1 foil: the reward-only relabel
-  (`mode="reward_only"`) with the bank's least constrained critic (largest κ) alone, no PF
-  augmentation (QDT has no cost to trade off), and a DT that does not read the CTG.
+- `qdt`:  QDT as published (Yamagata et al. 2023), the paper's Figure 1 foil: a CQL critic
+  (`cqdt.algos.cql`), V(s) = the mean over 10 policy actions of its ensemble-mean Q, the
+  reward-only backward rule R̂_t = r_t + max(R̂_{t+1}, V(s_{t+1})) (`mode="reward_only"`,
+  R̂ = r at the last step), no PF augmentation (no cost to trade off), and a DT that does
+  not read the CTG.
+- `qdt-cpq`: the same relabel and DT with the CPQ bank's least constrained critic (largest
+  κ) and its Q(s_t, a_t) in place of V: this project's first QDT, weaker than published
+  because that critic's reward targets are gated by its cost critic.
 `pf_method` (`--pf-method paper|osrl`) overrides each algorithm's augmentation: the paper
 says CQDT "employs the same data enhancement strategy as CDT" (Appendix A.2) and then
 prints Algorithm 4, which is not what OSRL's CDT does, so both readings are offered.
@@ -31,8 +36,13 @@ log = logging.getLogger(__name__)
 
 Mode = Literal["joint", "separate", "reward_only", "none"]
 PFMethod = Literal["paper", "osrl", "none"]
-RELABEL_MODE: dict[str, Mode] = {"cdt": "none", "cqdt": "joint", "qdt": "reward_only"}
-PF_METHOD: dict[str, PFMethod] = {"cdt": "osrl", "cqdt": "paper", "qdt": "none"}
+RELABEL_MODE: dict[str, Mode] = {
+    "cdt": "none",
+    "cqdt": "joint",
+    "qdt": "reward_only",
+    "qdt-cpq": "reward_only",
+}
+PF_METHOD: dict[str, PFMethod] = {"cdt": "osrl", "cqdt": "paper", "qdt": "none", "qdt-cpq": "none"}
 
 
 @dataclasses.dataclass
@@ -148,7 +158,7 @@ def train_critics(
     `critic_kappas`, the critic algorithm's config, the episode length, the seed and the
     device; a sweep shares one bank among the runs that agree on those.
     """
-    if cfg.critics != "cpq":
+    if critic_algorithm(cfg) != "cpq":
         from cqdt.train import train
 
         return train(
@@ -170,7 +180,12 @@ def train_critics(
     )
 
 
-#: The fields of a TrainConfig that a BCQ-L / BEAR-L critic run depends on.
+def critic_algorithm(cfg: TrainConfig) -> str:
+    """Whose critics a run relabels with: CQL for QDT, else `cfg.critics`."""
+    return "cql" if cfg.algo == "qdt" else cfg.critics
+
+
+#: The fields of a TrainConfig that a BCQ-L / BEAR-L / CQL critic run depends on.
 BASELINE_CRITIC_FIELDS = (
     "task",
     "dataset",
@@ -191,12 +206,13 @@ BASELINE_CRITIC_FIELDS = (
 
 
 def baseline_critics_config(cfg: TrainConfig, task: TaskSpec, out: Path, seed: int) -> TrainConfig:
-    """The `cqdt train --algo bcq-lag|bear-lag` run behind BCQL-CDT / BEARL-CDT: one policy
-    per critic κ, the run's own budget and mlp_* options, no evaluation."""
+    """The `cqdt train --algo bcq-lag|bear-lag|cql` run behind BCQL-CDT / BEARL-CDT / QDT:
+    one policy per critic κ (CQL: one), the run's own budget and mlp_* options, no
+    evaluation."""
     values = {name: getattr(cfg, name) for name in BASELINE_CRITIC_FIELDS}
     return TrainConfig(
         **values,
-        algo=cfg.critics,
+        algo=critic_algorithm(cfg),  # type: ignore[arg-type]
         preset=cfg.preset,
         seed=seed,
         out=str(out),
@@ -216,7 +232,7 @@ def critic_values(
         run_dir = train_critics(cfg, task, dataset, out / "critics", seed=cfg.seed, quiet=quiet)
     bank = load_value_functions(run_dir)
     q_r, q_c = bank.evaluate(dataset, units=cfg.critic_units)
-    if cfg.algo == "qdt":  # QDT's one reward critic: the least constrained of the bank
+    if cfg.algo == "qdt-cpq":  # its one reward critic: the least constrained of the bank
         row = int(np.argmax(bank.kappas))
         q_r, q_c = q_r[row : row + 1], q_c[row : row + 1]
     return np.ascontiguousarray(q_r, np.float32), np.ascontiguousarray(q_c, np.float32), run_dir

@@ -23,13 +23,24 @@ class TrainConfig:
     task: str = field("CarCircle", "task name (cqdt.data.tasks) or 'toy' for the stitching CMDP")
     dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
     algo: Literal[
-        "cdt", "cqdt", "qdt", "bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq"
+        "cdt",
+        "cqdt",
+        "qdt",
+        "qdt-cpq",
+        "bc-all",
+        "bc-safe",
+        "bcq-lag",
+        "bear-lag",
+        "coptidice",
+        "cpq",
+        "cql",
     ] = field(
         "cqdt",
         "cdt: no relabel, OSRL augmentation; cqdt: CPQ critics + joint relabel + Algorithm 4;"
-        " qdt: reward-only relabel by the largest-kappa critic, cost-blind DT (QDT);"
+        " qdt: QDT as published (CQL's V(s), reward-only relabel, cost-blind DT);"
+        " qdt-cpq: the same relabel with the largest-kappa CPQ critic's Q(s, a);"
         " bc-all, bc-safe, bcq-lag, bear-lag, coptidice, cpq: Table 1's baselines as in OSRL,"
-        " one policy per evaluation kappa (bc-all: one for all)",
+        " one policy per evaluation kappa (bc-all: one for all); cql: QDT's critic as a policy",
     )
     preset: str = field("paper", "preset the other defaults came from (paper, cpu-small, toy)")
     out: str = field("runs/train", "output folder (config, metrics, checkpoints, plots)")
@@ -123,8 +134,11 @@ class TrainConfig:
     )
 
 
-#: Table 1's baselines: trained by `cqdt.algos` (one policy per κ), not by the CDT trainer.
-BASELINES = ("bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq")
+#: Trained by `cqdt.algos`, not by the CDT trainer: Table 1's baselines (one policy per κ)
+#: and CQL (QDT's critic, one policy).
+BASELINES = ("bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq", "cql")
+#: The decision transformers that do not read the CTG.
+COST_BLIND = ("qdt", "qdt-cpq")
 
 PRESETS: dict[str, dict[str, object]] = {
     # Table 5 (and OSRL's CDT config for what Table 5 leaves out).

@@ -28,7 +28,7 @@ from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
-from cqdt.presets import BASELINES, TrainConfig
+from cqdt.presets import BASELINES, COST_BLIND, TrainConfig
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
 
@@ -158,7 +158,7 @@ def _model_kwargs(model: CDT, cfg: TrainConfig) -> dict[str, Any]:
         "cost_scale": cfg.cost_scale,
         "cost_transform": cfg.cost_transform,
         "cost_offset": cfg.cost_offset,
-        "condition_on_cost": cfg.algo != "qdt",
+        "condition_on_cost": cfg.algo not in COST_BLIND,
     }
 
 

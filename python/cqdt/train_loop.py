@@ -20,7 +20,7 @@ from torch import Tensor
 
 from cqdt.errors import NonFiniteError
 from cqdt.models.cdt import CDT, gaussian_terms
-from cqdt.presets import TrainConfig
+from cqdt.presets import COST_BLIND, TrainConfig
 from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
 
 BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", "mask", "costs")
@@ -44,7 +44,7 @@ def build_model(cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: 
         cost_scale=cfg.cost_scale,
         cost_transform=cfg.cost_transform,
         cost_offset=cfg.cost_offset,
-        condition_on_cost=cfg.algo != "qdt",
+        condition_on_cost=cfg.algo not in COST_BLIND,
     )
 
 

@@ -8,8 +8,9 @@ the reward critic stops at every trajectory end (OSRL counts timeouts as done), 
 critic never stops (OSRL's y_c = c + γ·Q_c' has no done mask), so its value covers the
 infinite discounted horizon 1/(1 − γ) everywhere.
 
-`load_value_functions(dir)` opens either kind of run: a `train_cpq` folder (run.json) or a
-`cqdt train --algo bcq-lag|bear-lag` folder (config.json).
+`CQLValues` is QDT's V(s) from a CQL run (`cqdt.algos.cql`). `load_value_functions(dir)`
+opens any of them: a `train_cpq` folder (run.json) or a `cqdt train --algo
+bcq-lag|bear-lag|cql` folder (config.json).
 """
 
 from __future__ import annotations
@@ -118,13 +119,84 @@ class LagrangianCritics:
         return act
 
 
+class CQLValues:
+    """QDT's value function from a CQL run: V(s_t) for every step as one "critic" row.
+
+    `evaluate` gives q_r[t] = V(s_t) = the mean over 10 CQL policy actions of the ensemble
+    mean Q, in RTG units (the reward critic stops at every trajectory end), and q_c = 0:
+    the reward-only relabel never reads it. The policy samples are seeded, so a resumed run
+    relabels identically.
+    """
+
+    def __init__(self, algo: Baseline, cfg: TrainConfig, seed: int = 0) -> None:
+        if cfg.algo != "cql":
+            raise ConfigError(f"{cfg.algo} is not a CQL run")
+        self.algo, self.cfg, self.seed = algo.eval().requires_grad_(False), cfg, seed
+        self.kappas: tuple[float, ...] = (float("inf"),)  # unconstrained
+        self.device = next(algo.parameters()).device
+
+    @classmethod
+    def load(cls, run_dir: str | Path, device: str = "cpu") -> CQLValues:
+        from cqdt.algos.trainer import load_baseline
+
+        return cls(*load_baseline(run_dir, device))
+
+    @torch.no_grad()
+    def raw_v(self, obs: np.ndarray, batch_size: int = 16384) -> np.ndarray:
+        """Critic-unit V(s) [N]."""
+        gen = torch.Generator(device=self.device).manual_seed(self.seed)
+        out = np.empty(obs.shape[0], dtype=np.float32)
+        for lo in range(0, obs.shape[0], batch_size):
+            o = torch.from_numpy(obs[lo : lo + batch_size]).to(self.device)
+            out[lo : lo + batch_size] = self.algo.state_value(o, gen).cpu().numpy()  # type: ignore[operator]
+        return out
+
+    def evaluate(
+        self,
+        dataset: Mapping[str, Any],
+        units: Units = "horizon",
+        *,
+        tail: Literal["error", "open"] = "error",
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(V(s_t) [1, N] in RTG units, zeros [1, N])."""
+        if units not in ("literal", "horizon"):
+            raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
+        arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
+        check_dims(arrays, self.algo.obs_dim, self.algo.act_dim, "the critic checkpoint")
+        factor = None
+        if units == "horizon":
+            _, remaining, _ = trajectory_positions(
+                arrays["terminals"], arrays["timeouts"], tail=tail
+            )
+            no_end = np.zeros(remaining.shape, bool)
+            factor = horizon_factor(remaining, no_end, self.cfg.gamma, bootstrap_timeouts=False)
+        v = self.raw_v(arrays["observations"])[None]
+        q_r = to_rtg_units(v, scale=self.cfg.reward_scale, units=units, factor=factor)
+        return q_r, np.zeros_like(q_r)
+
+    def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:
+        """CQL's deterministic policy (one, whatever the index)."""
+
+        @torch.no_grad()
+        def act(obs: np.ndarray) -> np.ndarray:
+            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
+            return self.algo.act(x, torch.Generator(device=self.device))[0].float().cpu().numpy()
+
+        return act
+
+
 def load_value_functions(run_dir: str | Path, device: str = "cpu") -> ValueFunctions:
-    """A CPQ bank (`train_cpq` folder) or a BCQ-L / BEAR-L run's critics."""
+    """A CPQ bank (`train_cpq` folder), a BCQ-L / BEAR-L run's critics or a CQL run's V."""
+    import json
+
     from cqdt.critics import CriticBank
 
     run = Path(run_dir)
     if (run / "run.json").exists():
         return CriticBank.load(run, device)
     if (run / "config.json").exists():
+        algo = json.loads((run / "config.json").read_text()).get("algo")
+        if algo == "cql":
+            return CQLValues.load(run, device)
         return LagrangianCritics.load(run, device)
     raise ConfigError(f"{run} holds no critics (neither a train_cpq run.json nor a config.json)")

@@ -91,7 +91,7 @@ def toy_run(
     }
     if algo == "cqdt":
         row["stitched_labels"] = stitched_labels(run, cfg)
-    if algo == "qdt":  # no cost input: also ask for the most its data promises (25)
+    if algo == "qdt-cpq":  # no cost input: also ask for the most its data promises (25)
         top = greedy_path(model, reward_only_optimum().ret, KAPPA)
         row.update(top_return=top["return"], top_cost=top["cost"], top_path=top["nodes"])
     if algo != "cdt":

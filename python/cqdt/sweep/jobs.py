@@ -80,7 +80,11 @@ def _attempt(job: dict[str, Any]) -> None:
     folder = train_critics(
         cfg, task, dataset, Path(job["dir"]), seed=job["critics_seed"], quiet=True
     )
-    if cfg.critics == "cpq" and not (folder / REPORT_JSON).exists():  # its calibration, once
+    from cqdt.pipeline import critic_algorithm
+
+    if (
+        critic_algorithm(cfg) == "cpq" and not (folder / REPORT_JSON).exists()
+    ):  # its calibration, once
         try:  # a diagnostic: its failure is recorded, the bank itself stays good
             write_critics_report(
                 folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs

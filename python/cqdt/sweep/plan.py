@@ -34,6 +34,7 @@ from cqdt.pipeline import (
     RELABEL_MODE,
     baseline_critics_config,
     cpq_config,
+    critic_algorithm,
     critic_kappas,
     load_dataset,
 )
@@ -91,12 +92,12 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
         "data": data_hash,
         "kappas": list(critic_kappas(cfg, task)),
         "cpq": to_dict(cpq_config(cfg.cpq_preset)),
-        "critics": cfg.critics,
+        "critics": critic_algorithm(cfg),
         "episode_len": task.episode_len,
         "seed": seed,
         "device": cfg.device,
     }
-    if cfg.critics != "cpq":  # the Lagrangian baselines' critics: their own config
+    if critic_algorithm(cfg) != "cpq":  # BCQ-L / BEAR-L / CQL critics: their own config
         baseline = baseline_critics_config(cfg, task, Path(), seed)
         payload["cpq"] = {k: v for k, v in to_dict(baseline).items() if k not in ("out", "dataset")}
     text = json.dumps(payload, sort_keys=True, default=str)
