@@ -395,13 +395,15 @@ def time_updates(
 ) -> dict[str, float]:
     """Seconds per update: OSRL (1 κ), ours (1 κ), ours (3 κ at once)."""
     theirs, ours = build_pair(algo, osrl, table)
-    _, ours3 = build_pair(algo, osrl, table, m=3)
     gen = torch.Generator().manual_seed(0)
-    return {
+    out = {
         "osrl": seconds_per_update(lambda: osrl_step(algo, theirs, b), repeats),
         "ours": seconds_per_update(lambda: ours.update(b, gen), repeats),
-        "ours_m3": seconds_per_update(lambda: ours3.update(b, gen), repeats),
     }
+    if MLP_BASELINES[algo].per_kappa:  # BC-All has one policy whatever the κ list
+        _, ours3 = build_pair(algo, osrl, table, m=3)
+        out["ours_m3"] = seconds_per_update(lambda: ours3.update(b, gen), repeats)
+    return out
 
 
 def main() -> None:
@@ -441,7 +443,8 @@ def main() -> None:
         for algo in algos:
             times = time_updates(algo, osrl, table, b, args.repeats)
             report["ours_vs_osrl"][algo] = times["osrl"] / times["ours"]
-            report["ours_m3_per_kappa"][algo] = times["osrl"] / (times["ours_m3"] / 3)
+            if "ours_m3" in times:
+                report["ours_m3_per_kappa"][algo] = times["osrl"] / (times["ours_m3"] / 3)
             report.setdefault("seconds", {})[algo] = times
     print(json.dumps(report, indent=2))
 

@@ -324,3 +324,20 @@ def test_a_changed_spec_is_refused_instead_of_keeping_stale_results(
     changed = text.replace("log_every = 20", "log_every = 20\nlr = 0.5")
     with pytest.raises(ConfigError, match=r"hold results of another config.*\(lr\)"):
         run_sweep(_spec(tmp_path, changed), out, runner="local", quiet=True)
+
+
+def test_paper_table1_beside_ours() -> None:
+    from cqdt.sweep.paper import TABLE1, TASKS, paper_table1
+
+    text = paper_table1(["cdt", "cqdt (critics=bcq-lag)", "qdt"], ["CarCircle", "Toy"])
+    lines = text.splitlines()
+    assert lines[0] == "| Method (paper's name) | CarCircle reward | CarCircle cost |"
+    assert lines[2] == "| cdt (CDT*) | 0.750 | 0.950 |"
+    assert lines[3] == "| cqdt (critics=bcq-lag) (BCQL-CDT) | 0.733 | 0.893 |"
+    assert len(lines) == 4 and paper_table1(["qdt"], ["CarCircle"]) == ""
+    # the extraction's Average column (anchors-2026.md) recomputes from the five tasks
+    for method, want in (("cdt", (0.744, 0.856)), ("cqdt", (0.778, 0.881))):
+        cells = TABLE1[method][1]
+        assert len(cells) == len(TASKS)
+        got = tuple(sum(c[i] for c in cells) / len(cells) for i in (0, 1))
+        assert got == pytest.approx(want, abs=6e-4)

@@ -27,6 +27,7 @@ import numpy as np
 
 from cqdt.errors import ConfigError
 from cqdt.io import atomic_write_text
+from cqdt.sweep.paper import paper_table1
 
 AXES = ("task", "dataset", "algo", "seed")
 
@@ -271,6 +272,15 @@ def render(results: Sequence[RunResult]) -> tuple[str, list[dict[str, Any]], lis
     datasets = _order([s.dataset for s in summaries])
     for dataset in datasets:
         parts.append(f"## Table 1 layout: dataset `{dataset}`\n\n{table1(summaries, dataset)}")
+    paper = paper_table1(sorted({s.method for s in summaries}), sorted({s.task for s in summaries}))
+    if paper:
+        parts.append(
+            "## The paper's Table 1, for the same methods and tasks\n\n"
+            "Copied from the paper (DSRL's datasets, Table 5's budget, 20 episodes, 3 seeds;"
+            " * = copied there from DSRL). The figures above come from data `cqdt collect`"
+            " made (weaker PPO budgets than DSRL's) and from this sweep's preset, so absolute"
+            " values differ: compare the ranking of methods on the same data.\n\n" + paper
+        )
     if len(datasets) > 1:
         for task in sorted({s.task for s in summaries}):
             parts.append(f"## By dataset variant: {task}\n\n{by_variant(summaries, task)}")
