@@ -155,6 +155,10 @@ PRESETS: dict[str, dict[str, object]] = {
         "lr": 1e-3,
         "cpq_preset": "quickstart",
         "kappas": (10.0, 20.0, 40.0),
+        # the MLP baselines at a 2-core budget: BCQ-L for 3 κ ~0.1 s an update
+        "mlp_hidden": (128, 128),
+        "mlp_vae_hidden": 128,
+        "mlp_batch_size": 256,
         "eval_every": 0,
         "eval_episodes": 5,
         "eval_envs": 5,
