@@ -81,6 +81,23 @@ def load_dataset(cfg: TrainConfig) -> tuple[TaskSpec, dict[str, np.ndarray]]:
     return task, load_dsrl(resolve_dataset(task.name))
 
 
+def load_checked_dataset(
+    cfg: TrainConfig, out: Path, expect_hash: str | None
+) -> tuple[TaskSpec, dict[str, np.ndarray], str]:
+    """The run's task, dataset and content hash; a resumed run (`expect_hash`) must find the
+    data it started with."""
+    from cqdt.data.fingerprint import content_hash
+
+    task, dataset = load_dataset(cfg)
+    data_hash = content_hash(dataset)
+    if expect_hash is not None and data_hash != expect_hash:
+        raise ConfigError(
+            f"{out} was trained on other data (content hash {expect_hash}, this dataset "
+            f"{data_hash}); use another --out, or the dataset it started with"
+        )
+    return task, dataset, data_hash
+
+
 # The pipeline's own CPQ presets, as data: changes on top of the critics' `cpu-small`.
 CPQ_PRESETS: dict[str, dict[str, Any]] = {
     # The toy: 5-step horizon, 15-dim one-hot states; a few thousand updates suffice. The
@@ -258,20 +275,13 @@ def prepare(
     `expect_hash`: the content hash a resumed run recorded; other data are refused before
     any critic training.
     """
-    from cqdt.data.fingerprint import content_hash
     from cqdt.relabel import episode_offsets, relabel_dataset
 
     if cfg.algo not in RELABEL_MODE:
         raise ConfigError(f"unknown algo {cfg.algo!r}; choose from {sorted(RELABEL_MODE)}")
     if cfg.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
-    task, dataset = load_dataset(cfg)
-    data_hash = content_hash(dataset)
-    if expect_hash is not None and data_hash != expect_hash:
-        raise ConfigError(
-            f"{out} was trained on other data (content hash {expect_hash}, this dataset "
-            f"{data_hash}); use another --out, or the dataset it started with"
-        )
+    task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     # Cheap checks first: a trajectory or a context longer than the task's episode would
     # overflow the timestep table, and must fail before minutes of critic training.
     lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))

@@ -93,7 +93,7 @@ class TransitionTable:
 class Baseline(nn.Module):
     """m policies, their critics and multipliers in one module (one state_dict).
 
-    Subclasses set `name`, build their networks in `__init__`, list their optimisers in
+    Subclasses set `name`, make their networks in `build`, list their optimisers in
     `optimizers()`, and implement `update` (one training step for every κ) and `act`.
     """
 
@@ -120,8 +120,13 @@ class Baseline(nn.Module):
         ]
         self.register_buffer("qc_thres", torch.tensor(thres, dtype=torch.float32))
         self._opt: dict[str, torch.optim.Optimizer] | None = None
+        self.build(cfg, table)
 
     qc_thres: torch.Tensor
+
+    def build(self, cfg: TrainConfig, table: TransitionTable) -> None:
+        """Make the networks (called once by `__init__`, after the shared fields are set)."""
+        raise NotImplementedError
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """A fresh optimiser per component (OSRL's per-component Adams and learning rates)."""

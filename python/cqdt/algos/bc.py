@@ -7,8 +7,6 @@ policy per κ on the transitions of the trajectories whose total cost is ≤ κ 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import torch
 
 from cqdt.algos.base import Baseline, Transitions, TransitionTable, adam, lr_of
@@ -25,17 +23,8 @@ class BCAll(Baseline):
     name = "bc-all"
     per_kappa = False
 
-    def __init__(
-        self,
-        kappas: Sequence[float],
-        obs_dim: int,
-        act_dim: int,
-        episode_len: int,
-        cfg: TrainConfig,
-        table: TransitionTable,
-    ) -> None:
-        super().__init__(kappas, obs_dim, act_dim, episode_len, cfg, table)
-        self.actor = BatchedMLP(self.m, obs_dim, self.hidden, act_dim)
+    def build(self, cfg: TrainConfig, table: TransitionTable) -> None:
+        self.actor = BatchedMLP(self.m, self.obs_dim, self.hidden, self.act_dim)
         self.actor.reset_parameters(replicas=self.m)
         self.lr = lr_of(cfg, OSRL_LR)
 
@@ -69,16 +58,8 @@ class BCSafe(BCAll):
     name = "bc-safe"
     per_kappa = True
 
-    def __init__(
-        self,
-        kappas: Sequence[float],
-        obs_dim: int,
-        act_dim: int,
-        episode_len: int,
-        cfg: TrainConfig,
-        table: TransitionTable,
-    ) -> None:
-        super().__init__(kappas, obs_dim, act_dim, episode_len, cfg, table)
+    def build(self, cfg: TrainConfig, table: TransitionTable) -> None:
+        super().build(cfg, table)
         self.rows: list[torch.Tensor] = []
         for k in self.kappas:
             rows = (table.row_trajectory_cost <= k).nonzero()[0]

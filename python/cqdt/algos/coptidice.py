@@ -64,21 +64,12 @@ class StateValues(torch.nn.Module):
 class COptiDICE(Baseline):
     name = "coptidice"
 
-    def __init__(
-        self,
-        kappas: Sequence[float],
-        obs_dim: int,
-        act_dim: int,
-        episode_len: int,
-        cfg: TrainConfig,
-        table: TransitionTable,
-    ) -> None:
-        super().__init__(kappas, obs_dim, act_dim, episode_len, cfg, table)
+    def build(self, cfg: TrainConfig, table: TransitionTable) -> None:
         m, hidden = self.m, self.hidden
-        self.actor = SquashedGaussianActor(m, obs_dim, act_dim, hidden, self.max_action)
+        self.actor = SquashedGaussianActor(m, self.obs_dim, self.act_dim, hidden, self.max_action)
         self.actor.reset_parameters()
-        self.nu = StateValues(m, NUM_Q, obs_dim, hidden)
-        self.chi = StateValues(m, NUM_Q, obs_dim, hidden)
+        self.nu = StateValues(m, NUM_Q, self.obs_dim, hidden)
+        self.chi = StateValues(m, NUM_Q, self.obs_dim, hidden)
         self.lmbda = torch.nn.Parameter(torch.ones(m))
         self.tau = torch.nn.Parameter(torch.ones(m))
         self.init_share = table.init_share

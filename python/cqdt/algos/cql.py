@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -40,16 +39,8 @@ class CQL(Baseline):
     name = "cql"
     per_kappa = False
 
-    def __init__(
-        self,
-        kappas: Sequence[float],
-        obs_dim: int,
-        act_dim: int,
-        episode_len: int,
-        cfg: TrainConfig,
-        table: TransitionTable,
-    ) -> None:
-        super().__init__(kappas, obs_dim, act_dim, episode_len, cfg, table)
+    def build(self, cfg: TrainConfig, table: TransitionTable) -> None:
+        obs_dim, act_dim = self.obs_dim, self.act_dim
         self.actor = SquashedGaussianActor(1, obs_dim, act_dim, self.hidden, self.max_action)
         self.critic = EnsembleCritic(1, NUM_Q, obs_dim, act_dim, self.hidden)
         self.actor.reset_parameters()

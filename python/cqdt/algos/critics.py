@@ -43,6 +43,29 @@ class ValueFunctions(Protocol):
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]: ...
 
 
+def _arrays_and_steps_left(
+    dataset: Mapping[str, Any], algo: Baseline, units: Units, tail: Literal["error", "open"]
+) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+    """The validated arrays the critics read, and (for `horizon`) the steps left per row."""
+    if units not in ("literal", "horizon"):
+        raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
+    arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
+    check_dims(arrays, algo.obs_dim, algo.act_dim, "the critic checkpoint")
+    if units == "literal":
+        return arrays, None
+    _, remaining, _ = trajectory_positions(arrays["terminals"], arrays["timeouts"], tail=tail)
+    return arrays, remaining
+
+
+def _factor(remaining: np.ndarray | None, gamma: float, *, runs_past_end: bool) -> Any:
+    """n / W per row (None for literal units): W finite for a critic that stops at every
+    trajectory end, 1/(1 − γ) for one that never stops."""
+    if remaining is None:
+        return None
+    no_terminal = np.zeros(remaining.shape, bool)
+    return horizon_factor(remaining, no_terminal, gamma, bootstrap_timeouts=runs_past_end)
+
+
 class LagrangianCritics:
     """The m (Q_r, Q_c) pairs of a BCQ-L or BEAR-L run (one per κ)."""
 
@@ -84,19 +107,9 @@ class LagrangianCritics:
         tail: Literal["error", "open"] = "error",
     ) -> tuple[np.ndarray, np.ndarray]:
         """Q_r(s_t, a_t), Q_c(s_t, a_t) for every step and κ in RTG/CTG units, [m, N]."""
-        if units not in ("literal", "horizon"):
-            raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
-        arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
-        check_dims(arrays, self.algo.obs_dim, self.algo.act_dim, "the critic checkpoint")
-        gamma = self.cfg.gamma
-        f_r = f_c = None
-        if units == "horizon":
-            _, remaining, _ = trajectory_positions(
-                arrays["terminals"], arrays["timeouts"], tail=tail
-            )
-            no_end = np.zeros(remaining.shape, bool)
-            f_r = horizon_factor(remaining, no_end, gamma, bootstrap_timeouts=False)
-            f_c = horizon_factor(remaining, no_end, gamma, bootstrap_timeouts=True)
+        arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
+        f_r = _factor(remaining, self.cfg.gamma, runs_past_end=False)
+        f_c = _factor(remaining, self.cfg.gamma, runs_past_end=True)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"])
         return (
             to_rtg_units(q_r, scale=self.cfg.reward_scale, units=units, factor=f_r),
@@ -159,17 +172,8 @@ class CQLValues:
         tail: Literal["error", "open"] = "error",
     ) -> tuple[np.ndarray, np.ndarray]:
         """(V(s_t) [1, N] in RTG units, zeros [1, N])."""
-        if units not in ("literal", "horizon"):
-            raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
-        arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
-        check_dims(arrays, self.algo.obs_dim, self.algo.act_dim, "the critic checkpoint")
-        factor = None
-        if units == "horizon":
-            _, remaining, _ = trajectory_positions(
-                arrays["terminals"], arrays["timeouts"], tail=tail
-            )
-            no_end = np.zeros(remaining.shape, bool)
-            factor = horizon_factor(remaining, no_end, self.cfg.gamma, bootstrap_timeouts=False)
+        arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
+        factor = _factor(remaining, self.cfg.gamma, runs_past_end=False)
         v = self.raw_v(arrays["observations"])[None]
         q_r = to_rtg_units(v, scale=self.cfg.reward_scale, units=units, factor=factor)
         return q_r, np.zeros_like(q_r)

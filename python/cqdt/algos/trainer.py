@@ -23,12 +23,11 @@ from tqdm.auto import tqdm
 from cqdt.algos import MLP_BASELINES, Baseline
 from cqdt.algos.base import TransitionTable
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
-from cqdt.data.fingerprint import content_hash
 from cqdt.data.tasks import TaskSpec
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.evaluate import env_factory, rollout_policy, score
 from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
-from cqdt.pipeline import load_dataset
+from cqdt.pipeline import load_checked_dataset, load_dataset
 from cqdt.presets import TrainConfig
 from cqdt.runtime import resolve_device, seed_everything
 
@@ -46,13 +45,7 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
     device = resolve_device(cfg.device)
-    task, dataset = load_dataset(cfg)
-    data_hash = content_hash(dataset)
-    if expect_hash is not None and data_hash != expect_hash:
-        raise ConfigError(
-            f"{out} was trained on other data (content hash {expect_hash}, this dataset "
-            f"{data_hash}); use another --out, or the dataset it started with"
-        )
+    task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     kappas = tuple(float(k) for k in (cfg.eval_kappas or task.eval_kappas))
     claim_run(cfg, out, data_hash)
     seed_everything(cfg.seed)
