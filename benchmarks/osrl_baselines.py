@@ -42,6 +42,7 @@ from cqdt.algos import MLP_BASELINES, Baseline
 from cqdt.algos.base import Transitions, TransitionTable
 from cqdt.critics.nets import BatchedLinear
 from cqdt.presets import preset
+from cqdt.runtime import keep_freed_memory
 
 OBS_DIM, ACT_DIM, T, KAPPA = 8, 2, 300, 10.0
 HIDDEN = [256, 256]
@@ -417,10 +418,18 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--speed", action="store_true", help="also time the updates")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument(
+        "--no-keep-freed-memory",
+        dest="keep_freed_memory",
+        action="store_false",
+        help="leave glibc's allocator defaults (cqdt's trainers change them for both sides)",
+    )
     args = ap.parse_args()
     if not args.osrl:
         sys.exit("set --osrl or $OSRL_SRC to an OSRL checkout")
     torch.set_num_threads(args.threads)
+    if args.keep_freed_memory:  # what cqdt's trainers do; process-wide, so OSRL gains too
+        keep_freed_memory()
     osrl = load_osrl(Path(args.osrl))
     table = TransitionTable(
         synthetic_dataset(), reward_scale=0.1, cost_scale=1.0, device=torch.device("cpu")
@@ -432,6 +441,7 @@ def main() -> None:
         "batch": args.batch,
         "torch": torch.__version__,
         "steps": args.steps,
+        "keep_freed_memory": args.keep_freed_memory,
         "max_abs_diff": {},
     }
     for algo in algos:

@@ -29,7 +29,7 @@ from cqdt.evaluate import env_factory, rollout_policy, score
 from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
 from cqdt.pipeline import load_checked_dataset, load_dataset
 from cqdt.presets import TrainConfig
-from cqdt.runtime import resolve_device, seed_everything
+from cqdt.runtime import keep_freed_memory, resolve_device, seed_everything
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +74,8 @@ def _train_mlp(
     *,
     quiet: bool,
 ) -> tuple[Baseline, int]:
+    if device.type == "cpu" and cfg.keep_freed_memory:
+        keep_freed_memory()  # the target rows' activations are 10 × batch: no refaulting
     table = TransitionTable(
         dataset, reward_scale=cfg.reward_scale, cost_scale=cfg.cost_scale, device=device
     )
