@@ -24,12 +24,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "collect": ("cqdt.commands.collect", "generate a DSRL-format dataset on pybullet"),
     "dataset": ("cqdt.commands.dataset", "inspect or transform DSRL-format datasets"),
-    "critics": ("cqdt.commands.critics", "train CPQ critics for a list of cost limits"),
+    "critics": (
+        "cqdt.commands.critics",
+        "train CPQ (or BCQ-L / BEAR-L) critics for a list of cost limits",
+    ),
     "critics report": (
         "cqdt.commands.critics_report",
         "calibration of a critic bank: its policies' real cost, its Q, what it relabels",
     ),
-    "train": ("cqdt.commands.train", "train CDT / CQDT / QDT on a dataset"),
+    "train": ("cqdt.commands.train", "train CDT / CQDT / QDT or a Table 1 baseline on a dataset"),
     "evaluate": ("cqdt.commands.evaluate", "evaluate a trained policy in its environment"),
     "sweep": ("cqdt.commands.sweep", "run a grid of training runs (Ray Tune or in sequence)"),
     "report": ("cqdt.commands.report", "tables and plots of a sweep, from its eval.json files"),
