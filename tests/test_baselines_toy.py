@@ -9,7 +9,7 @@ random policy gets 17.1 at cost 25.7 (exact, by enumeration). Claims, measured a
 * BC-All / BC-Safe: within 0.06 of their per-node means on every node with >= 5 rows;
   BC-Safe is at cost <= κ on every seed;
 * BEAR-L and COptiDICE: cost <= κ and return >= random + 1.9 (19.0) on every seed; CQL
-  (unconstrained, QDT's critic) too: being conservative, it stays on the data's best path
+  (unconstrained, QDT's critic; 2 seeds) too: being conservative, it stays on the data's best path
   and never takes the highway (the unconstrained optimum, 25 at cost 60);
 * BCQ-L: measured unsafe on 2 of 3 seeds (its evaluation action is stochastic through the
   VAE's z, and its PID multiplier is still rising at 1500 updates); the test holds it to
@@ -36,6 +36,8 @@ pytestmark = pytest.mark.slow  # no Rust kernel runs here: one numeric path
 
 SEEDS = (0, 1, 2)
 BC_SEEDS = (0, 1)
+#: CQL is QDT's critic, not a Table 1 baseline, and the slowest here (~85 s a run).
+CQL_SEEDS = (0, 1)
 TOLERANCE = 0.06
 
 
@@ -76,7 +78,8 @@ def _run(job: tuple[str, int, str]) -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def results(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, Any]]:
     out = str(tmp_path_factory.mktemp("toy_baselines"))
-    jobs = [(a, s, out) for a in ("bcq-lag", "bear-lag", "coptidice", "cql") for s in SEEDS]
+    jobs = [(a, s, out) for a in ("bcq-lag", "bear-lag", "coptidice") for s in SEEDS]
+    jobs += [("cql", s, out) for s in CQL_SEEDS]
     jobs += [(a, s, out) for a in ("bc-all", "bc-safe") for s in BC_SEEDS]
     with mp.get_context("spawn").Pool(2) as pool:
         return pool.map(_run, jobs)
