@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace as dataclasses_replace
 from pathlib import Path
 from typing import Any
 
@@ -330,3 +331,14 @@ def test_qdt_relabels_with_cql_state_values(tmp_path: Path) -> None:
     obs = torch.from_numpy(data["observations"])
     v = algo.state_value(obs, torch.Generator().manual_seed(0))  # type: ignore[operator]
     assert np.allclose(first[0] * 0.05, v.numpy(), atol=1e-6)  # toy reward scale
+
+
+def test_a_failed_baseline_start_does_not_claim_the_folder(tmp_path: Path) -> None:
+    cfg = preset("toy", **TINY, task="toy", algo="bc-safe", eval_kappas=(1.0,))  # min cost 2
+    with pytest.raises(InvalidDatasetError, match="kappa=1 "):
+        train(dataclasses_replace(cfg, out=str(tmp_path)), quiet=True)
+    assert not (tmp_path / "config.json").exists()
+    # the corrected retry into the same folder starts cleanly
+    fixed = dataclasses_replace(cfg, out=str(tmp_path), eval_kappas=(10.0,), update_steps=2)
+    train(fixed, quiet=True, final_eval=False)
+    assert (tmp_path / "config.json").exists()

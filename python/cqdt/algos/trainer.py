@@ -47,15 +47,21 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
     device = resolve_device(cfg.device)
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     kappas = tuple(float(k) for k in (cfg.eval_kappas or task.eval_kappas))
-    claim_run(cfg, out, data_hash)
-    seed_everything(cfg.seed)
+    # Only a run that really started claims its folder (bad input fails before it).
     if cfg.algo == "cpq":
         from cqdt.algos.cpq import train_cpq_policies
+        from cqdt.critics.config import validate_kappas
 
+        validate_kappas(kappas)
+        claim_run(cfg, out, data_hash)
+        seed_everything(cfg.seed)
         policies, step = train_cpq_policies(cfg, out, task, dataset, kappas, quiet=quiet)
     else:
-        algo, step = _train_mlp(cfg, out, task, dataset, kappas, device, quiet=quiet)
-        policies = _policies(algo, kappas, device, seed=cfg.seed + 10_000)
+        seed_everything(cfg.seed)
+        algo, table = _build(cfg, task, dataset, kappas, device)
+        claim_run(cfg, out, data_hash)
+        step = _train_mlp(cfg, out, algo, table, device, quiet=quiet)
+        policies = _policies(algo.eval(), kappas, device, seed=cfg.seed + 10_000)
     if final_eval:
         rows = evaluate_policies(policies, task, kappas, cfg)
         with MetricsLogger(out) as metrics:
@@ -64,16 +70,14 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
     return out
 
 
-def _train_mlp(
+def _build(
     cfg: TrainConfig,
-    out: Path,
     task: TaskSpec,
     dataset: dict[str, Any],
     kappas: Sequence[float],
     device: torch.device,
-    *,
-    quiet: bool,
-) -> tuple[Baseline, int]:
+) -> tuple[Baseline, TransitionTable]:
+    """The data table and the freshly initialised algorithm (bad data fails here)."""
     if device.type == "cpu" and cfg.keep_freed_memory:
         keep_freed_memory()  # the target rows' activations are 10 × batch: no refaulting
     table = TransitionTable(
@@ -83,6 +87,19 @@ def _train_mlp(
     algo = MLP_BASELINES[cfg.algo](
         kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
     ).to(device)
+    return algo, table
+
+
+def _train_mlp(
+    cfg: TrainConfig,
+    out: Path,
+    algo: Baseline,
+    table: TransitionTable,
+    device: torch.device,
+    *,
+    quiet: bool,
+) -> int:
+    """Train (or resume) `algo` to cfg.update_steps; returns the step reached."""
     gen = torch.Generator(device=device)
     gen.manual_seed(cfg.seed)
     ckpt, step = out / CHECKPOINT, 0
@@ -141,7 +158,7 @@ def _train_mlp(
         if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
             checkpoint()
     bar.close()
-    return algo.eval(), step
+    return step
 
 
 def load_baseline(run_dir: str | Path, device: str = "cpu") -> tuple[Baseline, TrainConfig]:
