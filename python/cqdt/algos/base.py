@@ -10,6 +10,7 @@ kernels. BC-All has no κ: it is one policy (m = 1), evaluated at every limit.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar, NamedTuple
 
@@ -19,7 +20,7 @@ from torch import nn
 
 from cqdt.critics.config import discounted_threshold
 from cqdt.critics.transitions import TRANSITION_KEYS, check_arrays
-from cqdt.critics.vae import CVAE, gaussian_kl
+from cqdt.critics.vae import CVAE
 from cqdt.data.trajectories import episode_offsets, trajectory_sums
 from cqdt.presets import TrainConfig
 
@@ -209,6 +210,11 @@ def member_mse(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (q - target.unsqueeze(1)).pow(2).mean(-1).sum(1)
 
 
+def normal_log_prob(mu: torch.Tensor, std: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """log N(x | μ, σ²) per element (torch.distributions.Normal's formula)."""
+    return -((x - mu) ** 2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)
+
+
 def latent_noise(
     gen: torch.Generator, shape: tuple[int, ...], device: torch.device
 ) -> torch.Tensor:
@@ -227,10 +233,7 @@ def vae_update(
     """One step of OSRL's BCQ-L/BEAR-L VAE loss, MSE + β·KL with the KL *averaged* over the
     latent dimensions (CPQ's critics sum them); returns the loss."""
     noise = torch.randn(obs.shape[0], vae.latent_dim, generator=gen, device=obs.device)
-    mu, log_std = vae.encode(obs, act)
-    recon = vae.decode(obs, mu + log_std.exp() * noise)
-    kl = gaussian_kl(mu, log_std).mean() / vae.latent_dim
-    loss = (recon - act).pow(2).mean() + beta * kl
+    loss, _ = vae.loss(obs, act, noise, beta, kl_per_latent_dim=True)
     optim.zero_grad(set_to_none=True)
     loss.backward()  # type: ignore[no-untyped-call]
     optim.step()

@@ -21,7 +21,15 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
-from cqdt.algos.base import NUM_Q, Baseline, Transitions, TransitionTable, adam, lr_of
+from cqdt.algos.base import (
+    NUM_Q,
+    Baseline,
+    Transitions,
+    TransitionTable,
+    adam,
+    lr_of,
+    normal_log_prob,
+)
 from cqdt.critics.nets import BatchedMLP, SquashedGaussianActor
 from cqdt.presets import TrainConfig
 
@@ -39,11 +47,6 @@ def soft_chi(x: torch.Tensor) -> torch.Tensor:
 def soft_chi_prime_inv(y: torch.Tensor) -> torch.Tensor:
     """(f')⁻¹(y) = eʸ for y < 0, y + 1 otherwise."""
     return torch.where(y < 0, torch.exp(y.clamp(max=0.0)), y + 1)
-
-
-def normal_log_prob(mu: torch.Tensor, std: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """log N(x | μ, σ²) per element (torch.distributions.Normal's formula)."""
-    return -((x - mu) ** 2) / (2 * std**2) - std.log() - math.log(math.sqrt(2 * math.pi))
 
 
 class StateValues(torch.nn.Module):

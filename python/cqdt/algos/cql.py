@@ -19,7 +19,16 @@ import math
 import torch
 import torch.nn.functional as F
 
-from cqdt.algos.base import NUM_Q, TAU, Baseline, Transitions, TransitionTable, adam, member_mse
+from cqdt.algos.base import (
+    NUM_Q,
+    TAU,
+    Baseline,
+    Transitions,
+    TransitionTable,
+    adam,
+    member_mse,
+    normal_log_prob,
+)
 from cqdt.critics.nets import EnsembleCritic, SquashedGaussianActor, soft_update
 from cqdt.presets import TrainConfig
 
@@ -30,7 +39,7 @@ ACTION_SAMPLES = 10
 
 def tanh_gaussian_log_prob(pre: torch.Tensor, mu: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     """log π(tanh(u)) for pre-tanh samples u ~ N(μ, σ²), summed over action dims."""
-    normal = -((pre - mu) ** 2) / (2 * std**2) - std.log() - 0.5 * math.log(2 * math.pi)
+    normal = normal_log_prob(mu, std, pre)  # first: it fixes the backward's summing order
     squash = 2 * (math.log(2) - pre - F.softplus(-2 * pre))
     return (normal - squash).sum(-1)
 

@@ -22,7 +22,7 @@ from typing import Any, Literal, Protocol
 import numpy as np
 import torch
 
-from cqdt.algos.base import Baseline, double_q_min
+from cqdt.algos.base import Baseline, double_q_min, repeat_kappas
 from cqdt.critics.transitions import check_arrays, check_dims
 from cqdt.critics.units import Units, horizon_factor, to_rtg_units, trajectory_positions
 from cqdt.errors import ConfigError
@@ -93,8 +93,7 @@ class LagrangianCritics:
         critic_r, critic_c = self.algo.critic_r, self.algo.critic_c
         for lo in range(0, n, batch_size):
             o = torch.from_numpy(obs[lo : lo + batch_size]).to(self.device)
-            a = torch.from_numpy(act[lo : lo + batch_size]).to(self.device)
-            a = a.unsqueeze(0).expand(m, *a.shape)
+            a = repeat_kappas(torch.from_numpy(act[lo : lo + batch_size]).to(self.device), m)
             q_r[:, lo : lo + batch_size] = double_q_min(critic_r(o, a)).cpu().numpy()
             q_c[:, lo : lo + batch_size] = double_q_min(critic_c(o, a)).cpu().numpy()
         return q_r, q_c
@@ -121,15 +120,10 @@ class LagrangianCritics:
         m = len(self.kappas)
         if not -m <= kappa_index < m:
             raise IndexError(f"kappa_index {kappa_index} out of range for {m} cost limits")
+        from cqdt.algos.trainer import policy_of
+
         gen = torch.Generator(device=self.device).manual_seed(0)
-        i = kappa_index % m
-
-        @torch.no_grad()
-        def act(obs: np.ndarray) -> np.ndarray:
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
-            return self.algo.act(x, gen)[i].float().cpu().numpy()
-
-        return act
+        return policy_of(self.algo, kappa_index % m, gen)
 
 
 class CQLValues:
@@ -180,13 +174,9 @@ class CQLValues:
 
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:
         """CQL's deterministic policy (one, whatever the index)."""
+        from cqdt.algos.trainer import policy_of
 
-        @torch.no_grad()
-        def act(obs: np.ndarray) -> np.ndarray:
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
-            return self.algo.act(x, torch.Generator(device=self.device))[0].float().cpu().numpy()
-
-        return act
+        return policy_of(self.algo, 0, torch.Generator(device=self.device))
 
 
 def load_value_functions(run_dir: str | Path, device: str = "cpu") -> ValueFunctions:

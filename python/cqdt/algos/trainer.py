@@ -30,17 +30,15 @@ from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
 from cqdt.pipeline import load_checked_dataset, load_dataset
 from cqdt.presets import TrainConfig
 from cqdt.runtime import keep_freed_memory, resolve_device, seed_everything
+from cqdt.train import CHECKPOINT, CONFIG, _eval_metrics, claim_run, resume_check, write_eval
 
 log = logging.getLogger(__name__)
 
 Policy = Callable[[np.ndarray], np.ndarray]
-CHECKPOINT = "checkpoint.pt"
 
 
 def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
     """Run (or resume) the baseline `cfg.algo` in the (locked) folder `out`."""
-    from cqdt.train import _eval_metrics, claim_run, resume_check, write_eval
-
     expect_hash = resume_check(cfg, out)
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
@@ -57,7 +55,6 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
         seed_everything(cfg.seed)
         policies, step = train_cpq_policies(cfg, out, task, dataset, kappas, quiet=quiet)
     else:
-        seed_everything(cfg.seed)
         algo, table = _build(cfg, task, dataset, kappas, device)
         claim_run(cfg, out, data_hash)
         step = _train_mlp(cfg, out, algo, table, device, quiet=quiet)
@@ -80,10 +77,21 @@ def _build(
     """The data table and the freshly initialised algorithm (bad data fails here)."""
     if device.type == "cpu" and cfg.keep_freed_memory:
         keep_freed_memory()  # the target rows' activations are 10 × batch: no refaulting
+    seed_everything(cfg.seed)  # the init must not depend on what loading consumed
+    return _instantiate(cfg, task, dataset, kappas, device)
+
+
+def _instantiate(
+    cfg: TrainConfig,
+    task: TaskSpec,
+    dataset: dict[str, Any],
+    kappas: Sequence[float],
+    device: torch.device,
+) -> tuple[Baseline, TransitionTable]:
+    """`cfg.algo` for `kappas` over `dataset`, and its data table, on `device`."""
     table = TransitionTable(
         dataset, reward_scale=cfg.reward_scale, cost_scale=cfg.cost_scale, device=device
     )
-    seed_everything(cfg.seed)  # the init must not depend on what loading consumed
     algo = MLP_BASELINES[cfg.algo](
         kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
     ).to(device)
@@ -164,22 +172,15 @@ def _train_mlp(
 def load_baseline(run_dir: str | Path, device: str = "cpu") -> tuple[Baseline, TrainConfig]:
     """The trained baseline (eval mode) and config of a `cqdt train --algo A` run folder."""
     from cqdt.config import load_config
-    from cqdt.train import CONFIG
 
     run = Path(run_dir)
     cfg = load_config(TrainConfig, run / CONFIG)
     if cfg.algo not in MLP_BASELINES:
         raise ConfigError(f"{run} is a {cfg.algo} run, not an MLP baseline")
     payload = load_checkpoint(run / CHECKPOINT)
-    dev = resolve_device(device)
     task, dataset = load_dataset(cfg)
-    table = TransitionTable(
-        dataset, reward_scale=cfg.reward_scale, cost_scale=cfg.cost_scale, device=dev
-    )
     kappas = payload["extra"].get("kappas") or list(cfg.eval_kappas or task.eval_kappas)
-    algo = MLP_BASELINES[cfg.algo](
-        kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
-    ).to(dev)
+    algo, _ = _instantiate(cfg, task, dataset, kappas, resolve_device(device))
     try:
         algo.load_state_dict(payload["trainer"]["model"])
     except RuntimeError as err:
@@ -187,22 +188,26 @@ def load_baseline(run_dir: str | Path, device: str = "cpu") -> tuple[Baseline, T
     return algo.eval(), cfg
 
 
+def policy_of(algo: Baseline, index: int, gen: torch.Generator) -> Policy:
+    """Policy `index` of `algo` as `obs f32 [B, S] -> actions [B, A]`; `gen` feeds its
+    noise where the evaluation action is stochastic (BCQ-L's VAE z)."""
+    device = next(algo.parameters()).device
+
+    @torch.no_grad()
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(device)
+        return algo.act(x, gen)[index].float().cpu().numpy()
+
+    return act
+
+
 def _policies(
     algo: Baseline, kappas: Sequence[float], device: torch.device, seed: int
 ) -> list[Policy]:
-    """One `obs [B, S] -> actions [B, A]` callable per κ (BC-All's one policy for all)."""
+    """One policy per κ (BC-All's one policy for all), sharing one seeded generator."""
     gen = torch.Generator(device=device)
-    gen.manual_seed(seed)  # BCQ-L's evaluation action is stochastic (the VAE's z)
-
-    def policy(i: int) -> Policy:
-        @torch.no_grad()
-        def act(obs: np.ndarray) -> np.ndarray:
-            x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(device)
-            return algo.act(x, gen)[i].float().cpu().numpy()
-
-        return act
-
-    return [policy(i if algo.per_kappa else 0) for i in range(len(kappas))]
+    gen.manual_seed(seed)
+    return [policy_of(algo, i if algo.per_kappa else 0, gen) for i in range(len(kappas))]
 
 
 def evaluate_policies(

@@ -52,14 +52,25 @@ class CVAE(nn.Module):
         return gaussian_kl(mu, log_std)
 
     def loss(
-        self, obs: torch.Tensor, act: torch.Tensor, noise: torch.Tensor, beta: float
+        self,
+        obs: torch.Tensor,
+        act: torch.Tensor,
+        noise: torch.Tensor,
+        beta: float,
+        *,
+        kl_per_latent_dim: bool = False,
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Negative ELBO (Eq. 4): MSE(decode(s, z), a) + β·mean KL, z = μ + σ·noise."""
+        """Negative ELBO (Eq. 4): MSE(decode(s, z), a) + β·mean KL, z = μ + σ·noise.
+
+        The KL is summed over latent dimensions (CPQ's critics), or averaged over them
+        with `kl_per_latent_dim` (OSRL's BCQ-L / BEAR-L VAE)."""
         mu, log_std = self.encode(obs, act)
         z = mu + log_std.exp() * noise
         recon = self.decode(obs, z)
         mse = (recon - act).pow(2).mean()
         kl = gaussian_kl(mu, log_std).mean()
+        if kl_per_latent_dim:
+            kl = kl / self.latent_dim
         return mse + beta * kl, {"vae/recon_mse": mse.detach(), "vae/kl": kl.detach()}
 
 

@@ -82,9 +82,8 @@ def _attempt(job: dict[str, Any]) -> None:
     )
     from cqdt.pipeline import critic_algorithm
 
-    if (
-        critic_algorithm(cfg) == "cpq" and not (folder / REPORT_JSON).exists()
-    ):  # its calibration, once
+    # A CPQ bank's calibration report, once (the report reads CPQ banks only).
+    if critic_algorithm(cfg) == "cpq" and not (folder / REPORT_JSON).exists():
         try:  # a diagnostic: its failure is recorded, the bank itself stays good
             write_critics_report(
                 folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs
