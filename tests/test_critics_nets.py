@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from test_critics_cmdp import single_thread  # noqa: F401
 
@@ -75,3 +76,38 @@ def test_bf16_hidden_layers_stay_close_to_fp32() -> None:
     assert low.dtype == torch.float32  # the head runs in fp32
     err = (low - ref).abs().max() / ref.abs().max()
     assert err < 0.03, err
+
+
+def test_per_group_forward_matches_the_stacked_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The many-row path (one addmm chain per group) computes the same network and the same
+    gradients as the stacked one: equal to float32 rounding, each group independent."""
+    from cqdt.critics import nets
+
+    torch.manual_seed(0)
+    x = torch.randn(3, nets.LOOP_ROWS, 5)
+    for activation in ("relu", "tanh"):
+        net = BatchedMLP(3, 5, (16, 16), 2, activation=activation)
+        net.reset_parameters()
+        assert net._per_group(x) and not net._per_group(x[:, :-1])
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            assert not net._per_group(x)
+
+        def forward_backward(net: BatchedMLP = net) -> tuple[torch.Tensor, list[torch.Tensor]]:
+            net.zero_grad()
+            out = net(x)
+            (out * torch.linspace(-1, 1, out.numel()).view_as(out)).sum().backward()
+            return out.detach(), [p.grad.clone() for p in net.parameters() if p.grad is not None]
+
+        got, got_grads = forward_backward()
+        with monkeypatch.context() as patch:
+            patch.setattr(nets, "LOOP_ROWS", 10**9)  # the stacked baddbmm path
+            assert not net._per_group(x)
+            want, want_grads = forward_backward()
+        assert got.shape == (3, nets.LOOP_ROWS, 2) and len(got_grads) == 6
+        torch.testing.assert_close(got, want)
+        for a, b in zip(got_grads, want_grads, strict=True):
+            torch.testing.assert_close(a, b)
+        with torch.no_grad():  # group 1 alone gives bit-for-bit what it gives among 3
+            alone = BatchedMLP(1, 5, (16, 16), 2, activation=activation)
+            alone.load_state_dict({k: v[1:2] for k, v in net.state_dict().items()})
+            torch.testing.assert_close(alone(x[1:2])[0], got[1], rtol=0, atol=0)

@@ -31,7 +31,7 @@ OPTIONS = {
 }
 
 
-def _cli(out: Path) -> list[str]:
+def _cli(out: Path, algo: str = "cdt") -> list[str]:
     args = [
         sys.executable,
         "-m",
@@ -43,17 +43,20 @@ def _cli(out: Path) -> list[str]:
         "--out",
         str(out),
     ]
-    for key, value in OPTIONS.items():
+    for key, value in {**OPTIONS, "algo": algo}.items():
         args += ["--" + key.replace("_", "-"), str(value)]
     return args
 
 
 @pytest.mark.slow
-def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path) -> None:
-    ref = train(preset("toy", out=str(tmp_path / "ref"), **OPTIONS), quiet=True, final_eval=False)
+@pytest.mark.parametrize("algo", ["cdt", "bcq-lag"])
+def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path, algo: str) -> None:
+    """CDT and a baseline (BCQ-L: VAE, critics, targets, PID state, one generator)."""
+    opts = {**OPTIONS, "algo": algo}
+    ref = train(preset("toy", out=str(tmp_path / "ref"), **opts), quiet=True, final_eval=False)
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        _cli(out), env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        _cli(out, algo), env=cli_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     ckpt = out / CHECKPOINT
     deadline = time.monotonic() + 120
@@ -64,17 +67,25 @@ def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path) -> No
     proc.wait()
     mid = load_checkpoint(ckpt)["trainer"]["step"]
     assert 0 < mid < STEPS and mid % EVERY == 0
-    done = subprocess.run(_cli(out), env=cli_env(), capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        _cli(out, algo), env=cli_env(), capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     final = load_checkpoint(ckpt)
     assert final["trainer"]["step"] == STEPS
-    assert final["extra"]["sampler"]["batch_index"] == STEPS
     want = load_checkpoint(ref / CHECKPOINT)["trainer"]
     for key, tensor in want["model"].items():
         assert torch.equal(tensor, final["trainer"]["model"][key]), key
-    assert torch.equal(want["log_temperature"], final["trainer"]["log_temperature"])
-    model, cfg = load_policy(out)
-    assert cfg.update_steps == STEPS and not model.training
+    if algo == "cdt":
+        assert final["extra"]["sampler"]["batch_index"] == STEPS
+        assert torch.equal(want["log_temperature"], final["trainer"]["log_temperature"])
+        model, cfg = load_policy(out)
+        assert cfg.update_steps == STEPS and not model.training
+    else:
+        from cqdt.algos.trainer import load_baseline
+
+        policy, cfg = load_baseline(out)
+        assert cfg.update_steps == STEPS and cfg.algo == algo and not policy.training
 
 
 def test_resume_with_a_different_config_is_refused(tmp_path: Path) -> None:

@@ -5,9 +5,11 @@ Every critic-based method in cqdt trains several networks of the same shape side
 [G, in, out] and running `torch.baddbmm` costs one kernel per layer instead of G, which is
 what makes m cost limits in one run far cheaper than m runs. BCQ-L/BEAR-L reuse these.
 
-Layout conventions: inputs are [G, R, in] (R rows per group), outputs [G, R, out]. A
-critic ensemble for m limits × n members has G = m·n, member-major inside each κ
-(group g = κ_index·n + member).
+One exception, measured on CPU (benchmarks/osrl_baselines.py --speed): from about 1k rows
+per group, G separate `addmm` chains ran 5–25% faster than one `baddbmm` per layer at every
+G in 2–24 measured (with and without autograd; `baddbmm` copies its broadcast bias into one
+fresh G-times-larger output). There `BatchedMLP` evaluates each group on its own
+(`LOOP_ROWS`): the same arithmetic up to summation order, and no group depends on another.
 """
 
 from __future__ import annotations
@@ -50,6 +52,10 @@ class BatchedLinear(nn.Module):
         return f"groups={self.groups}, in={self.in_features}, out={self.out_features}"
 
 
+#: rows per group from which a CPU float32 forward runs group by group (module docstring).
+LOOP_ROWS = 1024
+
+
 class BatchedMLP(nn.Module):
     """G independent MLPs with identical shapes (ReLU hidden layers, or tanh: BCQ's actor).
 
@@ -81,6 +87,8 @@ class BatchedMLP(nn.Module):
             layer.reset_parameters(generator, replicas)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self._per_group(x):
+            return self._forward_per_group(x)
         *hidden, last = self.layers
         for layer in hidden:
             # relu in place: baddbmm's backward needs only its inputs (tanh's needs its output)
@@ -88,6 +96,32 @@ class BatchedMLP(nn.Module):
         with torch.autocast(device_type=x.device.type, enabled=False):
             out: torch.Tensor = last(x.float())
         return out
+
+    @staticmethod
+    def _per_group(x: torch.Tensor) -> bool:
+        return (
+            x.shape[1] >= LOOP_ROWS
+            and x.device.type == "cpu"
+            and x.dtype == torch.float32
+            and not torch.is_autocast_enabled("cpu")
+        )
+
+    def _forward_per_group(self, x: torch.Tensor) -> torch.Tensor:
+        """The same network, one `addmm` chain per group (see the module docstring)."""
+        act = torch.relu_ if self.activation == "relu" else torch.tanh
+        # unbind: one backward node per tensor, not one full-size zero gradient per group
+        linears = [layer for layer in self.layers if isinstance(layer, BatchedLinear)]
+        weights = [layer.weight.unbind(0) for layer in linears]
+        biases = [layer.bias.unbind(0) for layer in linears]
+        last = len(linears) - 1
+        outs = []
+        for g, y in enumerate(x.unbind(0)):
+            for i in range(last + 1):
+                y = torch.addmm(biases[i][g], y, weights[i][g])
+                if i < last:
+                    y = act(y)
+            outs.append(y)
+        return torch.stack(outs)
 
 
 class EnsembleCritic(nn.Module):
