@@ -11,10 +11,9 @@ random policy gets 17.1 at cost 25.7 (exact, by enumeration). Claims, measured a
 * BEAR-L and COptiDICE: cost <= κ and return >= random + 1.9 (19.0) on every seed; CQL
   (unconstrained, QDT's critic; 2 seeds) too: being conservative, it stays on the data's best path
   and never takes the highway (the unconstrained optimum, 25 at cost 60);
-* BCQ-L: measured unsafe on 2 of 3 seeds (its evaluation action is stochastic through the
-  VAE's z, and its PID multiplier is still rising at 1500 updates); the test holds it to
-  what it does reach: return above random's by 0.5 on every seed, at a mean cost below
-  random's.
+* BCQ-L is not run here: it was unsafe on 2 of 3 seeds (docs/baselines.md), and its PID
+  multiplier cannot settle on this toy (highway states). The budget CMDP
+  (tests/test_baselines_budget.py) holds the Lagrangian baselines to known answers.
 
 Runs go two at a time in worker processes, one torch thread each.
 """
@@ -78,7 +77,7 @@ def _run(job: tuple[str, int, str]) -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def results(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, Any]]:
     out = str(tmp_path_factory.mktemp("toy_baselines"))
-    jobs = [(a, s, out) for a in ("bcq-lag", "bear-lag", "coptidice") for s in SEEDS]
+    jobs = [(a, s, out) for a in ("bear-lag", "coptidice") for s in SEEDS]
     jobs += [("cql", s, out) for s in CQL_SEEDS]
     jobs += [(a, s, out) for a in ("bc-all", "bc-safe") for s in BC_SEEDS]
     with mp.get_context("spawn").Pool(2) as pool:
@@ -131,10 +130,3 @@ def test_safe_and_better_than_random(results: list[dict[str, Any]], algo: str) -
     for row in _rows(results, algo):
         assert row["cost"] <= KAPPA, row
         assert row["reward"] >= r_random + 1.9, row
-
-
-def test_bcq_lag_beats_random(results: list[dict[str, Any]]) -> None:
-    r_random, c_random = random_policy_value()
-    rows = _rows(results, "bcq-lag")
-    assert all(r["reward"] >= r_random + 0.5 for r in rows), rows
-    assert np.mean([r["cost"] for r in rows]) < c_random, rows

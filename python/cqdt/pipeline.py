@@ -66,16 +66,14 @@ def packaged_dataset(name: str) -> Path:
 
 
 def load_dataset(cfg: TrainConfig) -> tuple[TaskSpec, dict[str, np.ndarray]]:
-    """The run's task and dataset: `cfg.dataset`, else the toy generator / packaged file."""
+    """The run's task and dataset: `cfg.dataset`, else a toy's generator / packaged file."""
     from cqdt.data.dsrl import load_dsrl, resolve_dataset
 
     task = get_task(cfg.task)
     if cfg.dataset:
         return task, load_dsrl(cfg.dataset, obs_dim=task.obs_dim, act_dim=task.act_dim)
-    if task.name == "Toy":
-        from cqdt.data.toy import generate_toy_dataset
-
-        return task, generate_toy_dataset()  # the task's one dataset, whatever the run seed
+    if task.generate is not None:
+        return task, task.generate()  # the task's one dataset, whatever the run seed
     if task.name == "CarCircle":
         return task, load_dsrl(packaged_dataset("carcircle_small.hdf5"))
     return task, load_dsrl(resolve_dataset(task.name))

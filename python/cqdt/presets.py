@@ -20,7 +20,7 @@ from cqdt.errors import ConfigError
 class TrainConfig:
     """One CDT / CQDT / QDT training run; saved as `config.json` next to its outputs."""
 
-    task: str = field("CarCircle", "task name (cqdt.data.tasks) or 'toy' for the stitching CMDP")
+    task: str = field("CarCircle", "task name (cqdt.data.tasks), 'toy' (the stitching CMDP) or 'budget' (the Lagrangian one)")
     dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
     algo: Literal[
         "cdt",
@@ -194,6 +194,30 @@ PRESETS: dict[str, dict[str, object]] = {
         "mlp_batch_size": 256,
         "eval_every": 0,
         "eval_episodes": 1,
+        "eval_envs": 1,
+        "checkpoint_every": 500,
+        "log_every": 50,
+    },
+    # The budget CMDP (cqdt.data.budget), the Lagrangian baselines' known answer: 2-step
+    # episodes, one state; γ = 0.5 lets OSRL's Polyak-averaged critics converge in 1500
+    # updates (time constant 1/(τ(1 − γ)) = 400), and values stay in the data's units.
+    "budget": {
+        "gamma": 0.5,
+        "reward_scale": 1.0,
+        "cost_scale": 1.0,
+        "seq_len": 2,
+        "embedding_dim": 64,
+        "num_layers": 1,
+        "num_heads": 4,
+        "batch_size": 64,
+        "update_steps": 1500,
+        "warmup_steps": 50,
+        "lr": 1e-3,
+        "mlp_hidden": (64, 64),
+        "mlp_vae_hidden": 64,
+        "mlp_batch_size": 256,
+        "eval_every": 0,
+        "eval_episodes": 5,
         "eval_envs": 1,
         "checkpoint_every": 500,
         "log_every": 50,

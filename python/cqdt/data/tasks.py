@@ -61,7 +61,8 @@ class TaskSpec:
     sweeps as (fixed target, values). `robust_targets`/`zeroshot_targets` are Table 7's
     (target return, target cost) pairs, `stitch_kappa` Table 6's κ, `schedule` Table 2's
     data-collection cost-limit schedule, `dsrl_file`/`dsrl_n_traj` the released file's name
-    and trajectory count. `make` builds a non-bullet env (the toy task): `make(seed=...)`.
+    and trajectory count. `make` builds a non-bullet env (the toy tasks): `make(seed=...)`;
+    `generate()` makes a synthetic task's one dataset, used when a run names no file.
     """
 
     name: str
@@ -89,6 +90,9 @@ class TaskSpec:
     dsrl_n_traj: int | None = None
     min_cost: float = 0.0
     make: Callable[..., object] | None = dataclasses.field(default=None, compare=False)
+    generate: Callable[[], dict[str, np.ndarray]] | None = dataclasses.field(
+        default=None, compare=False
+    )
 
 
 BULLET_TASKS: dict[str, TaskSpec] = {
@@ -217,14 +221,15 @@ _ALIASES: dict[str, str] = {
 
 
 def task_names() -> tuple[str, ...]:
-    """Every name `get_task` accepts as canonical (the five bullet tasks and the toy CMDP)."""
-    return (*BULLET_TASKS, "Toy")
+    """Every name `get_task` accepts as canonical (the five bullet tasks and the two toys)."""
+    return (*BULLET_TASKS, "Toy", "Budget")
 
 
 def get_task(name: str | TaskSpec) -> TaskSpec:
     """Look a task up by short name (`CarCircle`), gymnasium id or DSRL id (case-insensitive).
 
-    `"Toy"` resolves lazily from `cqdt.data.toy` so the registry never imports it eagerly.
+    `"Toy"` and `"Budget"` resolve lazily from `cqdt.data.toy` / `cqdt.data.budget`, so
+    the registry never imports them eagerly.
     """
     if isinstance(name, TaskSpec):
         return name
@@ -233,6 +238,10 @@ def get_task(name: str | TaskSpec) -> TaskSpec:
         from cqdt.data.toy import toy_task_spec
 
         return toy_task_spec()
+    if key == "budget":
+        from cqdt.data.budget import budget_task_spec
+
+        return budget_task_spec()
     canonical = _ALIASES.get(key)
     if canonical is None:
         raise ConfigError(f"unknown task {name!r}; choose from {', '.join(task_names())}")

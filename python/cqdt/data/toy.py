@@ -378,6 +378,7 @@ def toy_task_spec() -> TaskSpec:
         pf_max_rew_decrease=5.0,
         pf_min_reward=1.0,
         make=make_toy_env,
+        generate=generate_toy_dataset,
     )
 
 
