@@ -20,7 +20,10 @@ from cqdt.errors import ConfigError
 class TrainConfig:
     """One CDT / CQDT / QDT training run; saved as `config.json` next to its outputs."""
 
-    task: str = field("CarCircle", "task name (cqdt.data.tasks), 'toy' (the stitching CMDP) or 'budget' (the Lagrangian one)")
+    task: str = field(
+        "CarCircle",
+        "task name (cqdt.data.tasks), 'toy' (the stitching CMDP) or 'budget' (the Lagrangian one)",
+    )
     dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
     algo: Literal[
         "cdt",
