@@ -33,6 +33,8 @@ _LAZY: dict[str, str] = {
     "SequenceSampler": "cqdt.sampler",
     "make_env": "cqdt.data.tasks",
     "get_task": "cqdt.data.tasks",
+    "register_task": "cqdt.data.tasks",
+    "TaskSpec": "cqdt.data.tasks",
     "load_dsrl": "cqdt.data.dsrl",
     "save_dsrl": "cqdt.data.dsrl",
     # the verbs: train and evaluate, critics, sweeps
@@ -59,6 +61,7 @@ __all__ = [
 
 if TYPE_CHECKING:  # pragma: no cover - names resolved lazily by __getattr__
     from cqdt.critics import CPQConfig, CriticBank, train_cpq  # noqa: F401
+    from cqdt.data.tasks import TaskSpec, get_task, make_env, register_task  # noqa: F401
     from cqdt.evaluate import evaluate_targets  # noqa: F401
     from cqdt.presets import TrainConfig, preset  # noqa: F401
     from cqdt.relabel import (  # noqa: F401

@@ -22,7 +22,8 @@ class TrainConfig:
 
     task: str = field(
         "CarCircle",
-        "task name (cqdt.data.tasks), 'toy' (the stitching CMDP) or 'budget' (the Lagrangian one)",
+        "task name (cqdt.data.tasks), 'toy' (the stitching CMDP), 'budget' (the Lagrangian "
+        "one), or your own as package.module:attr (a TaskSpec; README 'Custom tasks')",
     )
     dataset: str = field("", "DSRL-format HDF5 file; empty: the packaged dataset of the task")
     algo: Literal[

@@ -220,13 +220,98 @@ _ALIASES: dict[str, str] = {
 }
 
 
+#: Tasks added by `register_task` in this process, by lower-case name.
+_REGISTERED: dict[str, TaskSpec] = {}
+#: Tasks named by reference ("package.module:attr"), resolved once per process.
+_REFERENCED: dict[str, TaskSpec] = {}
+_TOYS = ("toy", "budget")
+
+
 def task_names() -> tuple[str, ...]:
-    """Every name `get_task` accepts as canonical (the five bullet tasks and the two toys)."""
-    return (*BULLET_TASKS, "Toy", "Budget")
+    """Every name `get_task` accepts as canonical: the five bullet tasks, the two toys and
+    the tasks registered in this process."""
+    return (*BULLET_TASKS, "Toy", "Budget", *(t.name for t in _REGISTERED.values()))
+
+
+def _check_spec(spec: object) -> TaskSpec:
+    """`spec` itself if it is a usable TaskSpec, else a ConfigError naming every problem."""
+    if not isinstance(spec, TaskSpec):
+        raise ConfigError(f"a task must be a cqdt TaskSpec, got {type(spec).__name__}")
+    problems = []
+    if not spec.name.strip() or ":" in spec.name:
+        problems.append(f"name {spec.name!r} must be non-empty and without ':'")
+    for field_name in ("episode_len", "obs_dim", "act_dim"):
+        value = getattr(spec, field_name)
+        if not isinstance(value, int) or value < 1:
+            problems.append(f"{field_name} must be an integer >= 1, got {value!r}")
+    if not (np.isfinite([spec.max_reward, spec.min_reward]).all()) or not (
+        spec.max_reward > spec.min_reward
+    ):
+        problems.append(
+            f"max_reward must exceed min_reward, both finite (DSRL's normalization), got "
+            f"{spec.max_reward!r} and {spec.min_reward!r}"
+        )
+    for field_name in ("cpq_kappas", "eval_kappas"):
+        kappas = getattr(spec, field_name)
+        if not kappas or not all(np.isfinite(k) and k >= 0 for k in kappas):
+            problems.append(f"{field_name} must be a non-empty list of finite limits >= 0")
+    if spec.make is None and not spec.env_id:
+        problems.append("give a gymnasium env_id or a make(seed=...) factory")
+    if spec.generate is not None and not callable(spec.generate):
+        problems.append("generate must be callable")
+    if problems:
+        raise ConfigError(f"task {spec.name!r}: " + "; ".join(problems))
+    return spec
+
+
+def register_task(spec: TaskSpec, *, replace: bool = False) -> TaskSpec:
+    """Make a custom task known to `get_task`, and so to `train`, `evaluate_targets` and
+    the CLI in this process, under `spec.name` (case-insensitive).
+
+    Why: a user's own gymnasium env and DSRL file should train and evaluate with every
+    algorithm, exactly like the built-in tasks. The env comes from `spec.make(seed=...)`
+    or, without it, from `gymnasium.make(spec.env_id)` (register the id first); the data
+    from `--dataset FILE`, or `spec.generate()`. Other processes (a Ray sweep, the CLI)
+    do not see this registry: name the task there by reference, `package.module:attr`,
+    where attr is a TaskSpec or a function returning one.
+    """
+    spec = _check_spec(spec)
+    key = spec.name.strip().lower()
+    if key in _ALIASES or key in _TOYS:
+        raise ConfigError(f"task {spec.name!r} is built in; give yours another name")
+    known = _REGISTERED.get(key)
+    if known is not None and known != spec and not replace:
+        raise ConfigError(
+            f"task {spec.name!r} is already registered (with other values); pass replace=True"
+        )
+    _REGISTERED[key] = spec
+    return spec
+
+
+def _resolve_reference(reference: str) -> TaskSpec:
+    """The TaskSpec that `package.module:attr` names (attr may be a function returning it)."""
+    import importlib
+
+    if reference in _REFERENCED:
+        return _REFERENCED[reference]
+    module_name, _, attr = reference.partition(":")
+    try:
+        module = importlib.import_module(module_name.strip())
+    except ImportError as e:
+        raise ConfigError(f"task {reference!r}: cannot import {module_name!r} ({e})") from e
+    target = getattr(module, attr.strip(), None)
+    if target is None:
+        raise ConfigError(f"task {reference!r}: module {module_name!r} has no {attr!r}")
+    if callable(target) and not isinstance(target, TaskSpec):
+        target = target()
+    spec = _check_spec(target)
+    _REFERENCED[reference] = spec
+    return spec
 
 
 def get_task(name: str | TaskSpec) -> TaskSpec:
-    """Look a task up by short name (`CarCircle`), gymnasium id or DSRL id (case-insensitive).
+    """Look a task up by short name (`CarCircle`), gymnasium id or DSRL id (case-insensitive),
+    by a name given to `register_task`, or by reference, `package.module:attr`.
 
     `"Toy"` and `"Budget"` resolve lazily from `cqdt.data.toy` / `cqdt.data.budget`, so
     the registry never imports them eagerly.
@@ -242,9 +327,16 @@ def get_task(name: str | TaskSpec) -> TaskSpec:
         from cqdt.data.budget import budget_task_spec
 
         return budget_task_spec()
+    if key in _REGISTERED:
+        return _REGISTERED[key]
+    if ":" in key:
+        return _resolve_reference(str(name).strip())
     canonical = _ALIASES.get(key)
     if canonical is None:
-        raise ConfigError(f"unknown task {name!r}; choose from {', '.join(task_names())}")
+        raise ConfigError(
+            f"unknown task {name!r}; choose from {', '.join(task_names())}, or name your "
+            "own as package.module:attr (a TaskSpec)"
+        )
     return BULLET_TASKS[canonical]
 
 
@@ -258,8 +350,16 @@ def make_env(task: str | TaskSpec, seed: int = 0) -> Any:
         return spec.make(seed=int(seed))
     from cqdt.data.envs import FloatCost, SeededReset, make_bullet_env
 
-    env = make_bullet_env(spec.env_id, spec.episode_len, int(seed))
-    return SeededReset(FloatCost(env), int(seed))
+    if spec.env_id in {t.env_id for t in BULLET_TASKS.values()}:
+        env = make_bullet_env(spec.env_id, spec.episode_len, int(seed))
+        return SeededReset(FloatCost(env), int(seed))
+    import gymnasium
+
+    try:
+        env = gymnasium.make(spec.env_id, max_episode_steps=spec.episode_len)
+    except gymnasium.error.Error as e:
+        raise ConfigError(f"task {spec.name!r}: gymnasium cannot make {spec.env_id!r} ({e})") from e
+    return SeededReset(FloatCost(env), int(seed), burn=False)
 
 
 def normalized_reward(task: str | TaskSpec, reward: npt.ArrayLike) -> Any:
