@@ -158,24 +158,30 @@ def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
 
 
 @pytest.mark.numeric
-def test_kernels_share_torchs_team_on_first_use_unless_the_process_chose():
-    # Fresh processes: the choice is process-wide.
+def test_only_tuning_apply_sets_process_state():
+    # Fresh processes: the choice is process-wide. A forward pass leaves it alone; the
+    # entry points' tuning.apply shares torch's team, unless the process chose already.
     code = """
 import sys, torch
-from cqdt import _relabel, runtime
+from cqdt import _relabel, runtime, tuning
 from cqdt.models import fast_ops
 if sys.argv[1] == "chose":
     runtime.share_openmp_team(False)
 fast_ops.dropout(torch.ones(8, requires_grad=True), 0.5, True)
-print(_relabel.uses_openmp_team(), runtime._gomp_parallel() is not None)
+before = _relabel.uses_openmp_team()
+applied = tuning.apply(tuning.Runtime(device="cpu", num_threads=1))
+print(before, _relabel.uses_openmp_team(), runtime._gomp_parallel() is not None,
+      applied["threads"], applied["openmp_team"] == _relabel.uses_openmp_team())
 """
     for arg, want_if_gomp in (("default", True), ("chose", False)):
         out = subprocess.run(
             [sys.executable, "-c", code, arg], check=True, capture_output=True, text=True
         ).stdout.split()
-        uses, has_gomp = out[0] == "True", out[1] == "True"
+        before, uses, has_gomp = (x == "True" for x in out[:3])
         has_gomp = has_gomp and not portable_kernels()  # CQDT_KERNELS=portable keeps rayon
+        assert not before, (arg, out)
         assert uses == (want_if_gomp and has_gomp), (arg, out)
+        assert out[3:] == ["1", "True"], out
 
 
 @pytest.mark.numeric

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from cqdt import tuning
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
 from cqdt.config import load_config, result_fields, save_config, to_dict
 from cqdt.data.tasks import TaskSpec
@@ -273,8 +274,7 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
 
         return train_baseline(cfg, out, quiet=quiet, final_eval=final_eval)
     expect_hash = resume_check(cfg, out)
-    if cfg.num_threads > 0:
-        torch.set_num_threads(cfg.num_threads)
+    tuning.apply(tuning.Runtime.of(cfg))
     device = resolve_device(cfg.device)
     seed_everything(cfg.seed)
     data = prepare(cfg, out, quiet=quiet, expect_hash=expect_hash)

@@ -21,7 +21,7 @@ from torch import Tensor
 from cqdt.errors import NonFiniteError
 from cqdt.models.cdt import CDT, gaussian_terms
 from cqdt.presets import COST_BLIND, TrainConfig
-from cqdt.runtime import cpu_supports_bf16, keep_freed_memory
+from cqdt.runtime import cpu_supports_bf16
 
 BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", "mask", "costs")
 
@@ -114,8 +114,6 @@ class CDTTrainer:
     def __init__(self, model: CDT, cfg: TrainConfig, device: torch.device) -> None:
         self.cfg = cfg
         self.device = device
-        if device.type == "cpu" and cfg.keep_freed_memory:
-            keep_freed_memory()
         self.model = model.to(device)
         self.optim = _adamw(self.model.parameters(), cfg, device)
         warmup = max(1, cfg.warmup_steps)

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from cqdt import tuning
 from cqdt.algos import MLP_BASELINES, Baseline
 from cqdt.algos.base import TransitionTable
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
@@ -29,7 +30,7 @@ from cqdt.evaluate import env_factory, rollout_policy, score
 from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
 from cqdt.pipeline import load_checked_dataset, load_dataset
 from cqdt.presets import TrainConfig
-from cqdt.runtime import keep_freed_memory, resolve_device, seed_everything
+from cqdt.runtime import resolve_device, seed_everything
 from cqdt.train import CHECKPOINT, CONFIG, _eval_metrics, claim_run, resume_check, write_eval
 
 log = logging.getLogger(__name__)
@@ -40,8 +41,7 @@ Policy = Callable[[np.ndarray], np.ndarray]
 def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
     """Run (or resume) the baseline `cfg.algo` in the (locked) folder `out`."""
     expect_hash = resume_check(cfg, out)
-    if cfg.num_threads > 0:
-        torch.set_num_threads(cfg.num_threads)
+    tuning.apply(tuning.Runtime.of(cfg))
     device = resolve_device(cfg.device)
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     kappas = tuple(float(k) for k in (cfg.eval_kappas or task.eval_kappas))
@@ -75,8 +75,6 @@ def _build(
     device: torch.device,
 ) -> tuple[Baseline, TransitionTable]:
     """The data table and the freshly initialised algorithm (bad data fails here)."""
-    if device.type == "cpu" and cfg.keep_freed_memory:
-        keep_freed_memory()  # the target rows' activations are 10 × batch: no refaulting
     seed_everything(cfg.seed)  # the init must not depend on what loading consumed
     return _instantiate(cfg, task, dataset, kappas, device)
 

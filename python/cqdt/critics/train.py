@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from cqdt import tuning
 from cqdt.critics.checkpoint import (
     FORMAT_VERSION,
     load_checkpoint,
@@ -38,7 +39,7 @@ from cqdt.critics.vae import calibrate_threshold
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.io import folder_lock
 from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
-from cqdt.runtime import cpu_supports_bf16, keep_freed_memory, resolve_device, seed_everything
+from cqdt.runtime import cpu_supports_bf16, resolve_device, seed_everything
 
 log = logging.getLogger(__name__)
 
@@ -150,9 +151,8 @@ def _train(
             a_max,
             cfg.max_action,
         )
+    tuning.apply(tuning.Runtime.of(cfg, device=device))
     dev = resolve_device(device)
-    if dev.type == "cpu" and cfg.keep_freed_memory:
-        keep_freed_memory()
     amp = resolve_amp(cfg.amp, dev)
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -14,14 +14,14 @@ generator, so `torch.manual_seed` and saved RNG states keep runs reproducible an
 resumable. The attention weights' softmax and dropout are one Rust pass each way
 (`_relabel.softmax_dropout`, float32 accumulation, the same mask as `dropout_apply`),
 and under bf16 autocast so is a LayerNorm that feeds a matmul (it writes the bf16 input).
-The kernels run on torch's own OpenMP threads (`cqdt.runtime.share_openmp_team`): between
-torch ops a separate pool shared the cores with torch's spinning workers and ran about 2x
-slower. Other devices, and dtypes other than float32/bf16, use PyTorch's ops.
+The kernels run on torch's own OpenMP threads once `cqdt.tuning.apply` (called by the
+training entry points) has chosen them: between torch ops a separate pool shared the cores
+with torch's spinning workers and ran about 2x slower. Nothing here changes process state.
+Other devices, and dtypes other than float32/bf16, use PyTorch's ops.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -31,7 +31,6 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from cqdt import _relabel
-from cqdt.runtime import share_openmp_team_unless_chosen
 
 _FUSED = (torch.float32, torch.bfloat16)
 
@@ -50,16 +49,7 @@ def _fusable(*ts: Tensor) -> bool:
     # Under torch.compile the Rust calls would break the graph; inductor fuses dropout itself.
     if torch.compiler.is_compiling():
         return False
-    if not all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts):
-        return False
-    _share_openmp_team_once()
-    return True
-
-
-@functools.cache
-def _share_openmp_team_once() -> None:
-    # The kernels run between torch ops: on torch's own OpenMP team they run at full speed.
-    share_openmp_team_unless_chosen()
+    return all(t.device.type == "cpu" and t.dtype in _FUSED for t in ts)
 
 
 def _apply(
