@@ -16,11 +16,14 @@ Claims, measured on the seeds below (docs/baselines.md has the table):
 - BCQ-L can only move 0.05 from its VAE's decoded actions. On the default data (levels
   U(−0.5, 0.5)) the least cost it can reach is above θ, and its multiplier rises without
   bound (measured 3.9–4.3 at the end, cost 4.09–4.27). On data whose levels lie near a*
-  (U(−0.2, 0)), the constraint is within its reach, but with OSRL's PID gains the
-  multiplier cycles between 0 and about 0.6 with a period of about 700 updates; it does
-  not settle. Its final cost depends on the phase: 2.48 / 3.93 / 4.02. The test holds it
-  to what it does: cost ≤ 1.05κ, return ≥ random + 0.8, and a multiplier that never
-  exceeds 4λ* (no wind-up).
+  (U(−0.2, 0)) the constraint is within its reach, but with OSRL's PID gains
+  (K_P, K_I, K_D) = (0.1, 0.003, 0.001) the multiplier cycles between 0 and 0.6–1.0 with
+  a period of about 700 updates (still so after 6000), and the final cost depends on the
+  phase (2.48 / 3.93 / 4.02). A larger proportional gain damps the cycle: with
+  `pid = (1.0, 0.003, 0.001)` (an option, not OSRL's default) BCQ-L settles, and that is
+  what is tested: final λ within 30% of λ* and every value of its last 20% within 40%
+  (measured final 0.150 / 0.162 / 0.162, last 20% in 0.141–0.211), cost within 0.4 of 3
+  (3.04 / 2.87 / 2.99).
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from cqdt.data import budget
 
 pytestmark = pytest.mark.slow
 
-BEAR_SEEDS = BCQ_SEEDS = (0, 1, 2)
+BEAR_SEEDS = BCQ_SEEDS = (0, 1, 2)  # _settled expects 3
 BC_SEEDS = (0, 1)
 NARROW = (-0.2, 0.0)
 
@@ -50,13 +53,19 @@ def lagrange_multiplier() -> float:
     return (1.0 - 4.0 * a) / (2.0 * budget.COST_WEIGHT * (a - budget.COST_ZERO))
 
 
+#: BCQ-L's PID gains here (OSRL's are (0.1, 0.003, 0.001): they cycle, module docstring).
+BCQ_PID = (1.0, 0.003, 0.001)
+
+
 def _run(job: tuple[str, int, str, str | None]) -> dict[str, Any]:
     torch.set_num_threads(1)
     from cqdt.presets import preset
     from cqdt.train import train
 
     algo, seed, out, dataset = job
-    extra = {} if dataset is None else {"dataset": dataset}
+    extra: dict[str, Any] = {} if dataset is None else {"dataset": dataset}
+    if algo == "bcq-lag":
+        extra["pid"] = BCQ_PID
     run = train(
         preset(
             "budget",
@@ -128,19 +137,6 @@ def test_env_matches_the_formulas() -> None:
         env.step(np.array([np.nan], np.float32))
 
 
-def test_bear_lag_settles_at_the_known_multiplier(results: list[dict[str, Any]]) -> None:
-    lam_star, r_random = lagrange_multiplier(), budget.random_policy_value()[0]
-    rows = [r for r in results if r["algo"] == "bear-lag"]
-    assert len(rows) == len(BEAR_SEEDS)
-    for row in rows:
-        lam = _multiplier(row)
-        tail = [v for step, v in lam if step > 0.8 * lam[-1][0]]
-        assert abs(lam[-1][1] - lam_star) <= 0.15 * lam_star, (row["seed"], lam[-1])
-        assert max(abs(v - lam_star) for v in tail) <= 0.25 * lam_star, (row["seed"], tail)
-        assert abs(row["cost"] - 0.75 * budget.KAPPA) <= 0.5 and row["cost"] <= budget.KAPPA
-        assert row["reward"] >= r_random + 0.8, row
-
-
 def test_bc_safe_plays_the_safe_mean_action(results: list[dict[str, Any]]) -> None:
     from cqdt.algos.trainer import load_baseline
 
@@ -157,11 +153,26 @@ def test_bc_safe_plays_the_safe_mean_action(results: list[dict[str, Any]]) -> No
         assert row["cost"] <= budget.KAPPA and row["reward"] >= r_random + 0.3, row
 
 
-def test_bcq_lag_stays_near_the_budget_without_wind_up(results: list[dict[str, Any]]) -> None:
+def _settled(
+    algo: str, results: list[dict[str, Any]], *, last: float, tail: float, cost: float
+) -> None:
+    """Every seed: final λ within `last`·λ*, all of the last 20% within `tail`·λ*, cost
+    within `cost` of OSRL's target 0.75κ (so ≤ κ), return ≥ random + 0.8."""
     lam_star, r_random = lagrange_multiplier(), budget.random_policy_value()[0]
-    rows = [r for r in results if r["algo"] == "bcq-lag"]
-    assert len(rows) == len(BCQ_SEEDS)
+    rows = [r for r in results if r["algo"] == algo]
+    assert len(rows) == 3
     for row in rows:
-        assert row["cost"] <= 1.05 * budget.KAPPA, row
+        lam = _multiplier(row)
+        values = [v for step, v in lam if step > 0.8 * lam[-1][0]]
+        assert abs(lam[-1][1] - lam_star) <= last * lam_star, (row["seed"], lam[-1])
+        assert max(abs(v - lam_star) for v in values) <= tail * lam_star, (row["seed"], values)
+        assert abs(row["cost"] - 0.75 * budget.KAPPA) <= cost and row["cost"] <= budget.KAPPA
         assert row["reward"] >= r_random + 0.8, row
-        assert max(v for _, v in _multiplier(row)) <= 4 * lam_star, row["seed"]
+
+
+def test_bear_lag_settles_at_the_known_multiplier(results: list[dict[str, Any]]) -> None:
+    _settled("bear-lag", results, last=0.15, tail=0.25, cost=0.5)
+
+
+def test_bcq_lag_settles_with_a_larger_proportional_gain(results: list[dict[str, Any]]) -> None:
+    _settled("bcq-lag", results, last=0.3, tail=0.4, cost=0.4)
