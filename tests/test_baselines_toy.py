@@ -7,7 +7,9 @@ random policy gets 17.1 at cost 25.7 (exact, by enumeration). Claims, measured a
 `toy` (1500 updates) on 3 seeds (docs/baselines.md has the per-seed table):
 
 * BC-All / BC-Safe: within 0.06 of their per-node means on every node with >= 5 rows;
-  BC-Safe is at cost <= κ on every seed;
+  BC-Safe is at cost <= κ on every seed; BC-All returns >= random + 1.9 (it reaches 20);
+  BC-Safe does not beat random here (14, random 17.1 at an unsafe cost: the budget CMDP
+  checks that claim);
 * BEAR-L and COptiDICE: cost <= κ and return >= random + 1.9 (19.0) on every seed; CQL
   (unconstrained, QDT's critic; 2 seeds) too: being conservative, it stays on the data's best path
   and never takes the highway (the unconstrained optimum, 25 at cost 60);
@@ -122,6 +124,9 @@ def test_bc_all_and_bc_safe_fit_their_own_data(results: list[dict[str, Any]]) ->
                 assert np.abs(got - mean).max() < TOLERANCE, (algo, row["seed"], v)
     for row in _rows(results, "bc-safe"):
         assert row["cost"] <= KAPPA, row
+    r_random, _ = random_policy_value()
+    for row in _rows(results, "bc-all"):  # its per-node means decode to the shortcut chain
+        assert row["reward"] >= r_random + 1.9, row
 
 
 @pytest.mark.parametrize("algo", ["bear-lag", "coptidice", "cql"])
