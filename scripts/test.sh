@@ -20,6 +20,7 @@ step "maturin develop";       maturin develop --release --quiet 2>&1 | tail -n 2
 step "ruff check";            ruff check python tests benchmarks
 step "ruff format --check";   ruff format --check python tests benchmarks
 step "mypy";                  mypy
+step "stubtest";              python -m mypy.stubtest cqdt._relabel
 step "pytest";                python -m pytest -q "$@"
 # The kernel and learning tests again on the portable numeric path: the Rust kernels'
 # portable loops, no bf16 autocast, rayon, and torch's AVX2 kernels, i.e. what an
