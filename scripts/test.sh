@@ -21,6 +21,7 @@ step "ruff check";            ruff check python tests benchmarks
 step "ruff format --check";   ruff format --check python tests benchmarks
 step "mypy";                  mypy
 step "stubtest";              python -m mypy.stubtest cqdt._relabel
+step "wheel";                 bash scripts/check_wheel.sh
 step "pytest";                python -m pytest -q "$@"
 # The kernel and learning tests again on the portable numeric path: the Rust kernels'
 # portable loops, no bf16 autocast, rayon, and torch's AVX2 kernels, i.e. what an
