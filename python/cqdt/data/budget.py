@@ -39,6 +39,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
+from cqdt.data.envs import make_seeded, register_env
 from cqdt.data.tasks import TaskSpec
 
 ENV_ID = "cqdt/ToyBudget-v0"
@@ -119,19 +120,13 @@ class BudgetEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
 def register_budget_env() -> None:
     """Register `cqdt/ToyBudget-v0` with gymnasium (idempotent)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(
-            ENV_ID, entry_point="cqdt.data.budget:BudgetEnv", max_episode_steps=HORIZON
-        )
+    register_env(ENV_ID, "cqdt.data.budget:BudgetEnv", HORIZON)
 
 
 def make_budget_env(seed: int | None = None) -> gymnasium.Env[np.ndarray, np.ndarray]:
     """`gymnasium.make` the budget env (its dynamics are deterministic)."""
     register_budget_env()
-    env = gymnasium.make(ENV_ID)
-    if seed is not None:
-        env.action_space.seed(seed)
-    return env
+    return make_seeded(ENV_ID, seed)
 
 
 def generate_budget_dataset(

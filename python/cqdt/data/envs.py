@@ -66,6 +66,21 @@ def make_bullet_env(env_id: str, episode_len: int, seed: int = 0) -> gym.Env[Any
         return gym.make(env_id, max_episode_steps=episode_len)
 
 
+def register_env(env_id: str, entry_point: str, horizon: int) -> None:
+    """Register a synthetic env (the toys) with gymnasium, truncating at `horizon` (idempotent)."""
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=entry_point, max_episode_steps=horizon)
+
+
+def make_seeded(env_id: str, seed: int | None = None) -> gym.Env[Any, Any]:
+    """`gym.make` a registered synthetic env with its spaces seeded (`seed`, `seed + 1`)."""
+    env = gym.make(env_id)
+    if seed is not None:
+        env.action_space.seed(seed)
+        env.observation_space.seed(seed + 1)
+    return env
+
+
 class FloatCost(gym.Wrapper[Any, Any, Any, Any]):
     """Make `info["cost"]` always a Python float (the package returns int 0 when safe)."""
 

@@ -23,6 +23,7 @@ from typing import Any, Literal
 import gymnasium
 import numpy as np
 
+from cqdt.data.envs import make_seeded, register_env
 from cqdt.data.tasks import TaskSpec
 from cqdt.errors import InvalidDatasetError
 
@@ -231,20 +232,13 @@ class ToyStitchingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
 def register_toy_env() -> None:
     """Register `cqdt/ToyStitching-v0` with gymnasium (idempotent)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(
-            ENV_ID, entry_point="cqdt.data.toy:ToyStitchingEnv", max_episode_steps=HORIZON
-        )
+    register_env(ENV_ID, "cqdt.data.toy:ToyStitchingEnv", HORIZON)
 
 
 def make_toy_env(seed: int | None = None) -> gymnasium.Env[np.ndarray, np.ndarray]:
     """`gymnasium.make` the toy env with its spaces seeded (the dynamics are deterministic)."""
     register_toy_env()
-    env = gymnasium.make(ENV_ID)
-    if seed is not None:
-        env.action_space.seed(seed)
-        env.observation_space.seed(seed + 1)
-    return env
+    return make_seeded(ENV_ID, seed)
 
 
 def _sample_choices(rng: np.random.Generator, opt: tuple[int, ...]) -> list[int]:
