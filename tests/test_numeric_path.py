@@ -24,8 +24,9 @@ pytestmark = pytest.mark.numeric
 
 PROBE = """
 import json, torch
-from cqdt import _relabel, runtime
+from cqdt import _relabel, runtime, tuning
 from cqdt.models import fast_ops
+tuning.apply(tuning.Runtime(device="cpu"))  # what the training entry points do first
 fast_ops.dropout(torch.ones(64, requires_grad=True), 0.5, True)
 print(json.dumps({**runtime.numeric_path(), "team": _relabel.uses_openmp_team(),
                   "gomp": runtime._gomp_parallel() is not None}))
