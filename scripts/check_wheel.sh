@@ -30,4 +30,5 @@ print(f"wheel: cqdt {cqdt.__version__} from {cqdt.__file__}; {out.n_traj} trajec
 PY
 "$tmp/venv/bin/cqdt" dataset info "$("$tmp/venv/bin/python" -c \
     'from cqdt.pipeline import packaged_dataset; print(packaged_dataset("carcircle_small.hdf5"))')" \
-    --no-plot | head -n 2
+    --no-plot > "$tmp/info.txt"  # (not piped into head: a closed pipe fails the CLI)
+head -n 2 "$tmp/info.txt"
