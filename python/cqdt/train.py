@@ -274,8 +274,7 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
 
         return train_baseline(cfg, out, quiet=quiet, final_eval=final_eval)
     expect_hash = resume_check(cfg, out)
-    tuning.apply(tuning.Runtime.of(cfg))
-    device = resolve_device(cfg.device)
+    device = tuning.apply(tuning.Runtime.of(cfg))["device"]
     seed_everything(cfg.seed)
     data = prepare(cfg, out, quiet=quiet, expect_hash=expect_hash)
     claim_run(cfg, out, data.data_hash)

@@ -38,7 +38,8 @@ class Runtime:
 
 
 def apply(settings: Runtime) -> dict[str, Any]:
-    """Set the process-wide state `settings` asks for; what was set, for logs and tests.
+    """Set the process-wide state `settings` asks for; what was set, for logs and tests,
+    with "device" the resolved `torch.device` (the run's device: callers use it).
 
     Threads are set when `num_threads` > 0. On CPU, the allocator keeps freed blocks when
     asked (never undone here: another run in the process may rely on it), and the Rust
@@ -58,7 +59,7 @@ def apply(settings: Runtime) -> dict[str, Any]:
         if settings.openmp_team:
             runtime.share_openmp_team_unless_chosen()
     return {
-        "device": str(device),
+        "device": device,
         "threads": torch.get_num_threads(),
         "keep_freed_memory": kept,
         "openmp_team": _relabel.uses_openmp_team(),

@@ -41,8 +41,7 @@ Policy = Callable[[np.ndarray], np.ndarray]
 def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Path:
     """Run (or resume) the baseline `cfg.algo` in the (locked) folder `out`."""
     expect_hash = resume_check(cfg, out)
-    tuning.apply(tuning.Runtime.of(cfg))
-    device = resolve_device(cfg.device)
+    device = tuning.apply(tuning.Runtime.of(cfg))["device"]
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     kappas = tuple(float(k) for k in (cfg.eval_kappas or task.eval_kappas))
     # Only a run that really started claims its folder (bad input fails before it).
@@ -55,7 +54,8 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
         seed_everything(cfg.seed)
         policies, step = train_cpq_policies(cfg, out, task, dataset, kappas, quiet=quiet)
     else:
-        algo, table = _build(cfg, task, dataset, kappas, device)
+        seed_everything(cfg.seed)  # the init must not depend on what loading consumed
+        algo, table = _instantiate(cfg, task, dataset, kappas, device)  # bad data fails here
         claim_run(cfg, out, data_hash)
         step = _train_mlp(cfg, out, algo, table, device, quiet=quiet)
         policies = _policies(algo.eval(), kappas, device, seed=cfg.seed + 10_000)
@@ -65,18 +65,6 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
             metrics.log(step, _eval_metrics(rows))
         write_eval(out, cfg, task.name, step, rows)
     return out
-
-
-def _build(
-    cfg: TrainConfig,
-    task: TaskSpec,
-    dataset: dict[str, Any],
-    kappas: Sequence[float],
-    device: torch.device,
-) -> tuple[Baseline, TransitionTable]:
-    """The data table and the freshly initialised algorithm (bad data fails here)."""
-    seed_everything(cfg.seed)  # the init must not depend on what loading consumed
-    return _instantiate(cfg, task, dataset, kappas, device)
 
 
 def _instantiate(

@@ -5,6 +5,10 @@ Every critic-based method in cqdt trains several networks of the same shape side
 [G, in, out] and running `torch.baddbmm` costs one kernel per layer instead of G, which is
 what makes m cost limits in one run far cheaper than m runs. BCQ-L/BEAR-L reuse these.
 
+Layout conventions: inputs are [G, R, in] (R rows per group), outputs [G, R, out]. A
+critic ensemble for m limits × n members has G = m·n, member-major inside each κ
+(group g = κ_index·n + member).
+
 One exception, measured on CPU (benchmarks/osrl_baselines.py --speed): from about 1k rows
 per group, G separate `addmm` chains ran 5–25% faster than one `baddbmm` per layer at every
 G in 2–24 measured (with and without autograd; `baddbmm` copies its broadcast bias into one

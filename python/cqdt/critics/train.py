@@ -39,7 +39,7 @@ from cqdt.critics.vae import calibrate_threshold
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.io import folder_lock
 from cqdt.metrics import MetricsLogger, check_finite, kappa_scalars
-from cqdt.runtime import cpu_supports_bf16, resolve_device, seed_everything
+from cqdt.runtime import cpu_supports_bf16, seed_everything
 
 log = logging.getLogger(__name__)
 
@@ -151,8 +151,7 @@ def _train(
             a_max,
             cfg.max_action,
         )
-    tuning.apply(tuning.Runtime.of(cfg, device=device))
-    dev = resolve_device(device)
+    dev = tuning.apply(tuning.Runtime.of(cfg, device=device))["device"]
     amp = resolve_amp(cfg.amp, dev)
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
