@@ -33,7 +33,7 @@ from torch import nn
 from torch.utils.data import DataLoader, IterableDataset
 
 import cqdt
-from cqdt import _relabel
+from cqdt import _kernels
 from cqdt.pipeline import packaged_dataset
 from cqdt.presets import preset
 from cqdt.runtime import (
@@ -213,7 +213,7 @@ def cqdt_stepper(relabeled, batch: int, compile_: bool, portable: bool = False):
 
     def step() -> tuple[float, float]:
         keep_freed_memory(cfg.keep_freed_memory)
-        _relabel.force_portable_kernels(portable or portable_kernels())
+        _kernels.force_portable_kernels(portable or portable_kernels())
         share_openmp_team(not portable)  # (stays off under CQDT_KERNELS=portable)
         b, d = _timed(lambda: batch_to_tensors(sampler.sample(batch), torch.device("cpu")))
         _, m = _timed(lambda: float(trainer.step(b)["train/loss"]))

@@ -1,4 +1,5 @@
-"""Drive every binding of the Rust extension `cqdt._relabel` with hostile arguments and count
+"""Drive every binding of the Rust extension (`cqdt._relabel`, `cqdt._kernels`) with hostile
+arguments and count
 panics. A case starts from valid arguments for a small random dataset and replaces one to
 three of them with hostile values: other dtypes and shapes, empty, non-contiguous,
 read-only or aliased arrays, NaN/inf, huge and negative sizes, wrong types. Every case
@@ -8,14 +9,16 @@ suite runs this script in a subprocess and checks its exit code).
 
     python benchmarks/fuzz_bindings.py --cases 1000000 --seed 0   # prints JSON
 
-All 22 bindings, `use_openmp_team(address)` included: it takes a function address, and
-anything but a loaded `GOMP_parallel` must be refused.
+All 24 bindings, `use_openmp_team(host)` included: it takes the name of a loaded library and
+must refuse anything that is not one linking an OpenMP runtime (the system's libgomp, loaded
+here when installed, is its valid case).
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import ctypes
 import json
 import time
 import warnings
@@ -24,12 +27,25 @@ from typing import Any
 
 import numpy as np
 
-from cqdt import _relabel
+from cqdt import _kernels, _relabel
 
 warnings.filterwarnings("ignore", category=RuntimeWarning)  # hostile casts overflow on purpose
 
 HOSTILE_INTS = [0, 1, 2, 3, 7, -1, -(2**31), 2**31, 2**40, 2**62, 2**63 - 1, -(2**63), 2**64 + 5]
 HOSTILE_FLOATS = [0.0, -1.0, 0.5, 1.0, 1.5, float("nan"), float("inf"), -float("inf"), 1e308]
+
+
+def _load_libgomp() -> str:
+    """The system's libgomp, loaded, as the valid host of `use_openmp_team` ("libgomp.so.1"
+    where it cannot be loaded: then every call is a refusal)."""
+    try:
+        ctypes.CDLL("libgomp.so.1")
+    except OSError:
+        pass
+    return "libgomp.so.1"
+
+
+_GOMP = _load_libgomp()
 DTYPES = [np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_, np.float16]
 
 
@@ -97,7 +113,7 @@ def valid_calls(
     x = rng.normal(size=rows * 8).astype(np.float32)  # rows of 8, flat as the kernels take them
     arrays = _sampler_arrays(d, rng)
     k, b = int(rng.integers(1, 4)), int(rng.integers(1, 4))
-    r = _relabel
+    r, kk = _relabel, _kernels
     return {
         "episode_offsets": (r.episode_offsets, [d["flags"], np.zeros(n, bool), False]),
         "returns_to_go": (r.returns_to_go, [d["f32n"], d["offsets"], 1]),
@@ -118,14 +134,14 @@ def valid_calls(
         ),
         "build_cdf": (r.build_cdf, [np.abs(rng.normal(size=3))]),
         "find_non_finite": (r.find_non_finite, [d["f32n"], 1]),
-        "dropout_apply": (r.dropout_apply, [x, np.empty_like(x), 0.1, 0, None, 1]),
-        "softmax_dropout": (r.softmax_dropout, [x, np.empty_like(x), 8, 0.1, 0, 1]),
+        "dropout_apply": (kk.dropout_apply, [x, np.empty_like(x), 0.1, 0, None, 1]),
+        "softmax_dropout": (kk.softmax_dropout, [x, np.empty_like(x), 8, 0.1, 0, 1]),
         "softmax_dropout_backward": (
-            r.softmax_dropout_backward,
+            kk.softmax_dropout_backward,
             [x, np.abs(x), np.empty_like(x), 8, 0.1, 0, 1],
         ),
         "layer_norm": (
-            r.layer_norm,
+            kk.layer_norm,
             [
                 x,
                 8,
@@ -139,7 +155,7 @@ def valid_calls(
             ],
         ),
         "layer_norm_backward": (
-            r.layer_norm_backward,
+            kk.layer_norm_backward,
             [
                 x,
                 x.copy(),
@@ -158,12 +174,13 @@ def valid_calls(
             r.sample_windows_into,
             [arrays, None, k, bool(rng.integers(2)), 0, 0, _out(d, b, k), 1],
         ),
-        "uses_openmp_team": (r.uses_openmp_team, []),
-        "kernel_path": (r.kernel_path, []),
-        "avx512_features": (r.avx512_features, []),
-        "force_portable_kernels": (r.force_portable_kernels, [bool(rng.integers(2))]),
-        # 0 (back to rayon) is the one valid number a fuzzer can give; others must be refused
-        "use_openmp_team": (r.use_openmp_team, [0]),
+        "uses_openmp_team": (kk.uses_openmp_team, []),
+        "kernel_path": (kk.kernel_path, []),
+        "avx512_features": (kk.avx512_features, []),
+        "force_portable_kernels": (kk.force_portable_kernels, [bool(rng.integers(2))]),
+        "use_openmp_team": (kk.use_openmp_team, [_GOMP]),
+        "use_rayon": (kk.use_rayon, []),
+        "loaded_openmp_runtimes": (kk.loaded_openmp_runtimes, []),
     }
 
 

@@ -19,4 +19,4 @@ fi
 # dependencies (safety-gymnasium, pygame 2.1) do not install on Python 3.11, and it needs
 # none of them for bullet tasks, so it goes in without them.
 "$VENV/bin/python" -m pip install --quiet --no-deps "dsrl==0.1.0"
-"$VENV/bin/python" -c "import cqdt, cqdt._relabel; print('setup: cqdt', cqdt.__version__, 'ready in', '$VENV')"
+"$VENV/bin/python" -c "import cqdt, cqdt._relabel, cqdt._kernels; print('setup: cqdt', cqdt.__version__, 'ready in', '$VENV')"

@@ -14,13 +14,12 @@ export PYO3_PYTHON="$VENV/bin/python"
 step() { printf '\n== %s\n' "$*"; }
 step "cargo fmt --check";     cargo fmt --all --check
 step "cargo clippy";          cargo clippy --all-targets -- -D warnings
-step "cargo clippy (python)"; cargo clippy --features python -- -D warnings
 step "cargo test";            cargo test --quiet
 step "maturin develop";       maturin develop --release --quiet 2>&1 | tail -n 2
 step "ruff check";            ruff check python tests benchmarks
 step "ruff format --check";   ruff format --check python tests benchmarks
 step "mypy";                  mypy
-step "stubtest";              python -m mypy.stubtest cqdt._relabel
+step "stubtest";              python -m mypy.stubtest cqdt._native cqdt._relabel cqdt._kernels
 step "wheel";                 bash scripts/check_wheel.sh
 step "pytest";                python -m pytest -q "$@"
 # The kernel and learning tests again on the portable numeric path: the Rust kernels'

@@ -132,7 +132,7 @@ def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
     # which threads run them must not change a single bit.
     import torch
 
-    from cqdt import _relabel
+    from cqdt import _kernels
     from cqdt.runtime import share_openmp_team
 
     rng = np.random.default_rng(0)
@@ -140,16 +140,17 @@ def test_training_kernels_match_on_torchs_openmp_team_and_on_rayon():
     scores = rng.standard_normal(40 * 5000).astype(np.float32)
     results = []
     has_gomp = sys.platform == "linux" and "backend: OpenMP" in torch.__config__.parallel_info()
+    has_gomp = has_gomp and len(_kernels.loaded_openmp_runtimes()) == 1
     has_gomp = has_gomp and not portable_kernels()  # CQDT_KERNELS=portable keeps rayon
     try:
         for enabled in (True, False):
             assert share_openmp_team(enabled) == (enabled and has_gomp)
             dropped = np.empty_like(x)
-            _relabel.dropout_apply(x, dropped, 0.3, 9)
+            _kernels.dropout_apply(x, dropped, 0.3, 9)
             weights, probs = scores.copy(), np.empty_like(scores)
-            _relabel.softmax_dropout(weights, probs, 40, 0.1, 4)
+            _kernels.softmax_dropout(weights, probs, 40, 0.1, 4)
             grad = np.empty_like(scores)
-            _relabel.softmax_dropout_backward(x[: scores.size], probs, grad, 40, 0.1, 4)
+            _kernels.softmax_dropout_backward(x[: scores.size], probs, grad, 40, 0.1, 4)
             results.append((dropped, weights, probs, grad))
     finally:
         share_openmp_team()
@@ -163,15 +164,17 @@ def test_only_tuning_apply_sets_process_state():
     # entry points' tuning.apply shares torch's team, unless the process chose already.
     code = """
 import sys, torch
-from cqdt import _relabel, runtime, tuning
+from cqdt import _kernels, runtime, tuning
 from cqdt.models import fast_ops
 if sys.argv[1] == "chose":
     runtime.share_openmp_team(False)
 fast_ops.dropout(torch.ones(8, requires_grad=True), 0.5, True)
-before = _relabel.uses_openmp_team()
+before = _kernels.uses_openmp_team()
 applied = tuning.apply(tuning.Runtime(device="cpu", num_threads=1))
-print(before, _relabel.uses_openmp_team(), runtime._gomp_parallel() is not None,
-      applied["threads"], applied["openmp_team"] == _relabel.uses_openmp_team())
+has_team = "backend: OpenMP" in torch.__config__.parallel_info()
+has_team = has_team and len(_kernels.loaded_openmp_runtimes()) == 1
+print(before, _kernels.uses_openmp_team(), has_team,
+      applied["threads"], applied["openmp_team"] == _kernels.uses_openmp_team())
 """
     for arg, want_if_gomp in (("default", True), ("chose", False)):
         out = subprocess.run(
@@ -186,23 +189,23 @@ print(before, _relabel.uses_openmp_team(), runtime._gomp_parallel() is not None,
 
 @pytest.mark.numeric
 def test_training_kernels_reject_bad_shapes():
-    from cqdt import _relabel
+    from cqdt import _kernels
 
     probs = np.empty(10, np.float32)
     with pytest.raises(ValueError, match="row length"):
-        _relabel.softmax_dropout(np.zeros(10, np.float32), probs, 3, 0.1, 1)
+        _kernels.softmax_dropout(np.zeros(10, np.float32), probs, 3, 0.1, 1)
     with pytest.raises(ValueError, match="probs"):
-        _relabel.softmax_dropout(np.zeros(10, np.float32), probs[:5], 5, 0.1, 1)
+        _kernels.softmax_dropout(np.zeros(10, np.float32), probs[:5], 5, 0.1, 1)
     with pytest.raises(ValueError, match="dropout probability"):
-        _relabel.softmax_dropout(np.zeros(10, np.float32), probs, 5, 1.0, 1)
+        _kernels.softmax_dropout(np.zeros(10, np.float32), probs, 5, 1.0, 1)
     with pytest.raises(ValueError, match="expected a 1-D"):
-        _relabel.softmax_dropout(np.zeros(10, np.float64), probs, 5, 0.1, 1)
+        _kernels.softmax_dropout(np.zeros(10, np.float64), probs, 5, 0.1, 1)
     x, ones, stats = np.zeros(10, np.float32), np.ones(5, np.float32), np.empty(2, np.float32)
     with pytest.raises(ValueError, match="row length"):
-        _relabel.layer_norm(x, 3, ones[:3], ones[:3], 1e-5, probs, stats, stats.copy())
+        _kernels.layer_norm(x, 3, ones[:3], ones[:3], 1e-5, probs, stats, stats.copy())
     with pytest.raises(ValueError, match="gamma"):
-        _relabel.layer_norm(x, 5, ones[:4], ones, 1e-5, probs, stats, stats.copy())
+        _kernels.layer_norm(x, 5, ones[:4], ones, 1e-5, probs, stats, stats.copy())
     with pytest.raises(ValueError, match="dy"):
-        _relabel.layer_norm_backward(
+        _kernels.layer_norm_backward(
             x[:5], x, 5, ones, stats, stats.copy(), probs, ones.copy(), ones.copy()
         )

@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-from cqdt import _relabel
+from cqdt import _kernels
 from cqdt.errors import ConfigError
 from cqdt.runtime import cpu_flags, kernel_path, kernels_mode, numeric_path
 
@@ -24,12 +24,13 @@ pytestmark = pytest.mark.numeric
 
 PROBE = """
 import json, torch
-from cqdt import _relabel, runtime, tuning
+from cqdt import _kernels, runtime, tuning
 from cqdt.models import fast_ops
 tuning.apply(tuning.Runtime(device="cpu"))  # what the training entry points do first
 fast_ops.dropout(torch.ones(64, requires_grad=True), 0.5, True)
-print(json.dumps({**runtime.numeric_path(), "team": _relabel.uses_openmp_team(),
-                  "gomp": runtime._gomp_parallel() is not None}))
+print(json.dumps({**runtime.numeric_path(), "team": _kernels.uses_openmp_team(),
+                  "gomp": "OpenMP" in torch.__config__.parallel_info()
+                  and len(_kernels.loaded_openmp_runtimes()) == 1}))
 """
 
 
@@ -43,7 +44,7 @@ def _probe(**env: str) -> dict[str, object]:
 
 
 def test_avx512_loops_need_every_feature_they_are_compiled_for() -> None:
-    features = _relabel.avx512_features()
+    features = _kernels.avx512_features()
     assert features == ["avx512f", "avx512dq", "avx512bw", "avx512vl"]
     flags = cpu_flags()
     if not flags:
@@ -65,7 +66,7 @@ def test_the_portable_switch_turns_off_every_cpu_specific_choice() -> None:
     flags = cpu_flags()
     if flags:
         assert auto["bf16_autocast"] == ("amx_bf16" in flags or "avx512_bf16" in flags)
-        assert auto["avx512"] == all(f in flags for f in _relabel.avx512_features())
+        assert auto["avx512"] == all(f in flags for f in _kernels.avx512_features())
 
 
 def test_a_bad_switch_value_is_an_error(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -96,17 +97,17 @@ def test_both_kernel_paths_agree_with_a_numpy_softmax_and_layernorm() -> None:
     was = kernel_path()
     try:
         for portable in (False, True):
-            _relabel.force_portable_kernels(portable)
+            _kernels.force_portable_kernels(portable)
             w, p = scores.copy(), np.empty_like(scores)
-            _relabel.softmax_dropout(w, p, n, 0.0, 1)
+            _kernels.softmax_dropout(w, p, n, 0.0, 1)
             np.testing.assert_allclose(p.reshape(-1, n), want_p, rtol=2e-6, atol=1e-7)
             y = np.empty_like(x)
             mean, rstd = np.empty(300, np.float32), np.empty(300, np.float32)
-            _relabel.layer_norm(x, d, gamma, beta, 1e-5, y, mean, rstd)
+            _kernels.layer_norm(x, d, gamma, beta, 1e-5, y, mean, rstd)
             np.testing.assert_allclose(y.reshape(-1, d), want_y, rtol=1e-5, atol=1e-5)
             assert kernel_path() == ("portable" if portable else was)
     finally:
-        _relabel.force_portable_kernels(was == "portable")
+        _kernels.force_portable_kernels(was == "portable")
 
 
 def test_the_cli_names_a_bad_switch_value_in_one_line(tmp_path) -> None:  # type: ignore[no-untyped-def]

@@ -1,8 +1,9 @@
 """cqdt: Constrained Q-learning Decision Transformer for safe offline RL.
 
 The data path (episode split, joint RTG/CTG relabeling, Pareto-frontier augmentation,
-consistent K-windows, batch sampling) runs in the Rust extension `cqdt._relabel`;
-critics, the transformer and pybullet evaluation are PyTorch/Python.
+consistent K-windows, batch sampling) runs in Rust (`cqdt._relabel`), and so do the
+trainer's fused kernels (`cqdt._kernels`), both submodules of the extension
+`cqdt._native`; critics, the transformer and pybullet evaluation are PyTorch/Python.
 
 Names are resolved lazily so `import cqdt` stays cheap (no torch, no pybullet).
 """
@@ -12,7 +13,11 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-from cqdt._relabel import __version__  # Cargo's version, compiled into the extension
+# First: loading the extension registers its submodules `cqdt._relabel` and `cqdt._kernels`
+# (imported next, to be attributes of the package too); `__version__` is Cargo's.
+from cqdt._native import __version__
+
+from cqdt import _kernels, _relabel  # noqa: F401  # isort: skip
 from cqdt.errors import (
     CheckpointError,
     ConfigError,

@@ -1,4 +1,5 @@
-"""Typed stubs of the Rust extension `cqdt._relabel` (see crates/relabel/src/python/)."""
+"""Typed stubs of `cqdt._relabel`: the data path's bindings (crates/python/src/relabel.rs,
+over crates/relabel), a submodule of the extension `cqdt._native`."""
 
 from typing import Any
 
@@ -14,25 +15,15 @@ __all__ = [
     "__version__",
     "augment_osrl",
     "augment_paper",
-    "avx512_features",
     "build_cdf",
     "consistent_windows",
-    "dropout_apply",
     "episode_offsets",
     "find_non_finite",
-    "force_portable_kernels",
-    "kernel_path",
     "label_trajectories",
-    "layer_norm",
-    "layer_norm_backward",
     "pareto_frontier",
     "returns_to_go",
     "sample_windows_into",
     "select_kappa",
-    "softmax_dropout",
-    "softmax_dropout_backward",
-    "use_openmp_team",
-    "uses_openmp_team",
     "validate_sampler",
 ]
 __version__: str
@@ -76,59 +67,6 @@ def consistent_windows(
 ) -> tuple[_F32, _F32, _F32]: ...
 def build_cdf(weights: _F64) -> _F64: ...
 def find_non_finite(values: _F32, num_threads: int = 0) -> int | None: ...
-def dropout_apply(
-    input: npt.NDArray[Any],
-    out: npt.NDArray[Any],
-    p: float,
-    seed: int,
-    residual: _F32 | None = None,
-    num_threads: int = 0,
-) -> None: ...
-def softmax_dropout(
-    scores: npt.NDArray[Any],
-    probs: _F32,
-    n: int,
-    p: float,
-    seed: int,
-    num_threads: int = 0,
-) -> None: ...
-def softmax_dropout_backward(
-    grad: npt.NDArray[Any],
-    probs: _F32,
-    out: npt.NDArray[Any],
-    n: int,
-    p: float,
-    seed: int,
-    num_threads: int = 0,
-) -> None: ...
-def use_openmp_team(gomp_parallel: int) -> None: ...  # ValueError unless a loaded GOMP_parallel
-def uses_openmp_team() -> bool: ...
-def kernel_path() -> str: ...
-def force_portable_kernels(portable: bool) -> None: ...
-def avx512_features() -> list[str]: ...
-def layer_norm(
-    x: _F32,
-    d: int,
-    gamma: _F32,
-    beta: _F32,
-    eps: float,
-    out: npt.NDArray[Any],
-    mean: _F32,
-    rstd: _F32,
-    num_threads: int = 0,
-) -> None: ...
-def layer_norm_backward(
-    dy: npt.NDArray[Any],
-    x: _F32,
-    d: int,
-    gamma: _F32,
-    mean: _F32,
-    rstd: _F32,
-    dx: _F32,
-    dgamma: _F32,
-    dbeta: _F32,
-    num_threads: int = 0,
-) -> None: ...
 def validate_sampler(arrays: dict[str, Any]) -> None: ...
 def sample_windows_into(
     arrays: dict[str, Any],

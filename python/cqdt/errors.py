@@ -1,26 +1,26 @@
 """Exception hierarchy shared by the Rust core and the Python layers.
 
-The Rust extension looks these classes up by name, so users can catch one family
-(`CQDTError`) whatever layer raised it.
+The classes are defined once, in the extension (crates/python/src/errors.rs), so the Rust
+core raises the very classes users catch; catch one family (`CQDTError`) whatever layer
+raised it. Each family also derives from the builtin a caller would try first:
+
+- `InvalidDatasetError(CQDTError, ValueError)`: a dataset, label array or option is
+  malformed; the message names field and index.
+- `ConfigError(CQDTError, ValueError)`: a configuration value is out of range or
+  inconsistent with the data.
+- `CheckpointError(CQDTError)`: a checkpoint is missing, corrupt, or from an incompatible
+  version or dataset.
+- `NonFiniteError(CQDTError, FloatingPointError)`: training produced a NaN or infinite
+  loss, gradient or parameter; the message names the step and the quantity, and the run's
+  last checkpoint (saved before it) is kept.
 """
 
+from cqdt._native import (
+    CheckpointError,
+    ConfigError,
+    CQDTError,
+    InvalidDatasetError,
+    NonFiniteError,
+)
 
-class CQDTError(Exception):
-    """Base class of every error cqdt raises on purpose."""
-
-
-class InvalidDatasetError(CQDTError, ValueError):
-    """A dataset, label array or option is malformed; the message names field and index."""
-
-
-class ConfigError(CQDTError, ValueError):
-    """A configuration value is out of range or inconsistent with the data."""
-
-
-class CheckpointError(CQDTError):
-    """A checkpoint is missing, corrupt, or from an incompatible version or dataset."""
-
-
-class NonFiniteError(CQDTError, FloatingPointError):
-    """Training produced a NaN or infinite loss, gradient or parameter; the message names the
-    step and the quantity, and the run's last checkpoint (saved before it) is kept."""
+__all__ = ["CQDTError", "CheckpointError", "ConfigError", "InvalidDatasetError", "NonFiniteError"]

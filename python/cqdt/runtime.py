@@ -90,17 +90,17 @@ def cpu_supports_bf16() -> bool:
 def kernel_path() -> str:
     """The loops the Rust training kernels run: "avx512" (every feature they are compiled
     for is present and the portable path is not forced) or "portable"."""
-    from cqdt import _relabel
+    from cqdt import _kernels
 
     kernels_mode()  # a bad CQDT_KERNELS value is an error here, not a silent "auto"
-    return _relabel.kernel_path()
+    return _kernels.kernel_path()
 
 
 def numeric_path() -> dict[str, object]:
     """What decides this process's rounding, for benchmark and result records."""
     import torch
 
-    from cqdt import _relabel
+    from cqdt import _kernels
 
     flags = cpu_flags()
     return {
@@ -109,7 +109,7 @@ def numeric_path() -> dict[str, object]:
         "bf16_autocast": cpu_supports_bf16(),
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", ""),
-        "avx512": all(f in flags for f in _relabel.avx512_features()),
+        "avx512": all(f in flags for f in _kernels.avx512_features()),
     }
 
 
@@ -170,6 +170,7 @@ def keep_freed_memory(enabled: bool = True) -> bool:
 
 
 _team_chosen = False
+_team_refusal: str | None = None
 
 
 def share_openmp_team(enabled: bool = True) -> bool:
@@ -178,18 +179,27 @@ def share_openmp_team(enabled: bool = True) -> bool:
     Why: after each CPU op torch's OpenMP workers spin for milliseconds waiting for the
     next one. A rayon pool started between two ops shares the cores with them, and on a
     2-core machine the kernels ran about 2x slower inside a training step than alone
-    (measured); on torch's own team they find its workers awake. Needs torch's runtime
-    to be libgomp, loaded in this process (Linux wheels); elsewhere the kernels keep rayon.
+    (measured); on torch's own team they find its workers awake. The Rust side finds the
+    team through torch's own extension module (`openmp_team_host`), so no function
+    address passes through Python; it accepts libgomp, libiomp5 and libomp, and keeps
+    rayon when torch has no OpenMP runtime, on other systems than Linux, and when several
+    runtimes are loaded (then it cannot know which one torch's code is bound to).
     Process-wide; results are the same either way. Returns whether the team is used.
     Under `CQDT_KERNELS=portable` the kernels keep rayon whatever `enabled` says.
     """
-    from cqdt import _relabel
+    global _team_chosen, _team_refusal
+    from cqdt import _kernels
 
-    global _team_chosen
     _team_chosen = True
-    address = _gomp_parallel() if enabled and not portable_kernels() else None
-    _relabel.use_openmp_team(address or 0)
-    return address is not None
+    _team_refusal = None
+    if enabled and not portable_kernels():
+        try:
+            _kernels.use_openmp_team(openmp_team_host())
+            return True
+        except ValueError as err:  # the reason stays readable for logs and tests
+            _team_refusal = str(err)
+    _kernels.use_rayon()
+    return False
 
 
 def share_openmp_team_unless_chosen() -> None:
@@ -198,36 +208,14 @@ def share_openmp_team_unless_chosen() -> None:
         share_openmp_team()
 
 
-@functools.cache
-def _gomp_parallel() -> int | None:
-    """Address of `GOMP_parallel` in the libgomp torch has loaded, if it has one."""
-    import ctypes
+def openmp_team_refusal() -> str | None:
+    """Why the last `share_openmp_team(True)` kept rayon (None if it did not refuse)."""
+    return _team_refusal
 
+
+def openmp_team_host() -> str:
+    """The library through which the Rust side looks up torch's OpenMP runtime: torch's
+    extension module `torch._C`, loaded by `import torch`, whose dependencies include it."""
     import torch
 
-    if "parallel backend: OpenMP" not in torch.__config__.parallel_info():
-        return None
-    path = _loaded_library("libgomp")
-    if path is None:
-        return None
-    try:
-        # dlopen of a library already mapped returns that copy, not a second runtime.
-        symbol = ctypes.CDLL(path, mode=os.RTLD_NOLOAD).GOMP_parallel
-    except (OSError, AttributeError):
-        return None
-    address: int | None = ctypes.cast(symbol, ctypes.c_void_p).value
-    return address
-
-
-def _loaded_library(prefix: str) -> str | None:
-    """Path of a shared library whose file name starts with `prefix`, mapped in this process."""
-    try:
-        with open("/proc/self/maps") as fh:
-            lines = fh.read().splitlines()
-    except OSError:
-        return None
-    for line in lines:
-        fields = line.split(maxsplit=5)
-        if len(fields) == 6 and os.path.basename(fields[5]).startswith(prefix):
-            return fields[5]
-    return None
+    return str(torch._C.__file__)

@@ -47,7 +47,7 @@ def apply(settings: Runtime) -> dict[str, Any]:
     """
     import torch
 
-    from cqdt import _relabel
+    from cqdt import _kernels
 
     device = runtime.resolve_device(settings.device)
     if settings.num_threads > 0:
@@ -62,5 +62,5 @@ def apply(settings: Runtime) -> dict[str, Any]:
         "device": device,
         "threads": torch.get_num_threads(),
         "keep_freed_memory": kept,
-        "openmp_team": _relabel.uses_openmp_team(),
+        "openmp_team": _kernels.uses_openmp_team(),
     }

@@ -138,7 +138,6 @@ pub struct Relabeled {
 
 /// Relabel every trajectory with the critic row `kappa[j]` of the `[m, N]` row-major
 /// critic matrices `q_r`, `q_c`.
-#[allow(clippy::too_many_arguments)]
 pub fn relabel_all(
     rewards: &[f32],
     costs: &[f32],

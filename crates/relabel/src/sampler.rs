@@ -240,7 +240,6 @@ pub fn build_cdf(weights: &[f64]) -> Result<Vec<f64>> {
     Ok(cdf)
 }
 
-#[allow(clippy::too_many_arguments)]
 /// Draw the (table row, start step within the trajectory) of window `b` of batch `batch`.
 pub fn draw(
     steps: &Steps<'_>,
@@ -271,7 +270,6 @@ pub fn draw(
 
 /// Fill a whole batch (B = `out.mask.len() / k`) in parallel. Deterministic in
 /// (seed, batch) for any thread count. `validate` must have passed.
-#[allow(clippy::too_many_arguments)]
 pub fn sample_batch(
     steps: &Steps<'_>,
     table: &Table<'_>,

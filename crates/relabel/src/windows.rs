@@ -67,7 +67,6 @@ pub fn check_batch(b: usize, k: usize) -> Result<()> {
 }
 
 /// Consistent windows for global start indices; returns (rtg, ctg, mask), each B×K row-major.
-#[allow(clippy::type_complexity)]
 pub fn consistent_windows(
     rewards: &[f32],
     costs: &[f32],

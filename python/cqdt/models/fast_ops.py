@@ -6,13 +6,13 @@ also pay float32/bf16 casts; attention dropout forces `scaled_dot_product_attent
 its math path, and SDPA's fused bf16 backward is slow at CDT's shapes (191 ms vs 17 ms here
 for batch 256). Together that was over half of a CDT training step (profiled).
 
-Here dropout is one Rust pass (`_relabel.dropout_apply`) that draws the mask, scales by
+Here dropout is one Rust pass (`_kernels.dropout_apply`) that draws the mask, scales by
 1 / (1 - p) in float32, casts and optionally adds the residual; backward regenerates the
 same mask from the same seed, so no mask is stored. The drop probability is
 `round(p * 2^16) / 2^16`, within 2^-17 of p. Each call draws its seed from torch's CPU
 generator, so `torch.manual_seed` and saved RNG states keep runs reproducible and
 resumable. The attention weights' softmax and dropout are one Rust pass each way
-(`_relabel.softmax_dropout`, float32 accumulation, the same mask as `dropout_apply`),
+(`_kernels.softmax_dropout`, float32 accumulation, the same mask as `dropout_apply`),
 and under bf16 autocast so is a LayerNorm that feeds a matmul (it writes the bf16 input).
 The kernels run on torch's own OpenMP threads once `cqdt.tuning.apply` (called by the
 training entry points) has chosen them: between torch ops a separate pool shared the cores
@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from cqdt import _relabel
+from cqdt import _kernels
 
 _FUSED = (torch.float32, torch.bfloat16)
 
@@ -65,7 +65,7 @@ def _apply(
     if out is None:
         out = torch.empty(src.shape, dtype=dtype)
     res = None if residual is None else _flat(residual.contiguous())
-    _relabel.dropout_apply(_flat(src.contiguous()), _flat(out), p, seed, residual=res)
+    _kernels.dropout_apply(_flat(src.contiguous()), _flat(out), p, seed, residual=res)
     return out
 
 
@@ -109,7 +109,7 @@ class _SoftmaxDropout(torch.autograd.Function):
         in_place = scores.is_contiguous() and not scores.is_leaf
         weights = scores if in_place else scores.clone(memory_format=torch.contiguous_format)
         probs = torch.empty(scores.shape, dtype=torch.float32)
-        _relabel.softmax_dropout(_flat(weights), _flat(probs), scores.shape[-1], p, ctx.seed)
+        _kernels.softmax_dropout(_flat(weights), _flat(probs), scores.shape[-1], p, ctx.seed)
         ctx.save_for_backward(probs)
         if in_place:
             ctx.mark_dirty(scores)
@@ -119,7 +119,7 @@ class _SoftmaxDropout(torch.autograd.Function):
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None]:
         (probs,) = ctx.saved_tensors
         out = torch.empty(grad.shape, dtype=ctx.dtype)
-        _relabel.softmax_dropout_backward(
+        _kernels.softmax_dropout_backward(
             _flat(grad.contiguous()), _flat(probs), _flat(out), probs.shape[-1], ctx.p, ctx.seed
         )
         return out, None
@@ -135,7 +135,7 @@ class _LayerNorm(torch.autograd.Function):
         x = x.contiguous()
         out = torch.empty(x.shape, dtype=out_dtype)
         mean, rstd = torch.empty(x.shape[:-1]), torch.empty(x.shape[:-1])
-        _relabel.layer_norm(
+        _kernels.layer_norm(
             _flat(x),
             x.shape[-1],
             _flat(weight),
@@ -152,7 +152,7 @@ class _LayerNorm(torch.autograd.Function):
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, Tensor, Tensor, None, None]:
         x, weight, mean, rstd = ctx.saved_tensors
         dx, dw, db = torch.empty_like(x), torch.empty_like(weight), torch.empty_like(weight)
-        _relabel.layer_norm_backward(
+        _kernels.layer_norm_backward(
             _flat(grad.contiguous()),
             _flat(x),
             x.shape[-1],

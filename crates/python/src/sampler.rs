@@ -9,10 +9,11 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use super::{slice, slice2, to_py};
-use crate::pool::install;
-use crate::sampler::{self, Batch, Steps, Table, WindowMode};
-use crate::windows;
+use crate::errors::to_py;
+use crate::relabel::{slice, slice2};
+use cqdt_common::pool::install;
+use cqdt_relabel::sampler::{self, Batch, Steps, Table, WindowMode};
+use cqdt_relabel::windows;
 
 #[pyfunction]
 pub(crate) fn build_cdf<'py>(
@@ -102,7 +103,6 @@ fn out_array<'py, T: numpy::Element>(
 /// Fill the caller's batch buffers (see `SequenceSampler.buffers`) in place, in parallel.
 #[pyfunction]
 #[pyo3(signature = (arrays, cdf, k, full_windows, seed, batch_index, out, num_threads=0))]
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn sample_windows_into<'py>(
     py: Python<'py>,
     arrays: SamplerArrays<'py>,

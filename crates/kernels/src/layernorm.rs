@@ -20,7 +20,6 @@ pub struct Moments<'a> {
 
 /// `out = (x - mean) / sqrt(var + eps) * gamma + beta` per row of `d`; writes each row's
 /// mean and 1 / sqrt(var + eps) (biased variance, as torch).
-#[allow(clippy::too_many_arguments)]
 pub fn layer_norm<O: Elem>(
     x: &[f32],
     d: usize,
@@ -56,7 +55,6 @@ pub fn layer_norm<O: Elem>(
 }
 
 /// Gradients of `layer_norm`: `dx` (float32, like x), and `dgamma`, `dbeta` (overwritten).
-#[allow(clippy::too_many_arguments)]
 pub fn layer_norm_backward<G: Elem>(
     dy: &[G],
     x: &[f32],
@@ -123,7 +121,6 @@ pub fn layer_norm_backward<G: Elem>(
 }
 
 /// The portable rows of `layer_norm` (CPUs without AVX-512).
-#[allow(clippy::too_many_arguments)]
 fn forward_rows<O: Elem>(
     xs: &[f32],
     d: usize,
@@ -147,7 +144,6 @@ fn forward_rows<O: Elem>(
 
 /// The portable rows of `layer_norm_backward`; `part` gets this task's d sums of dy·x̂,
 /// then d of dy.
-#[allow(clippy::too_many_arguments)]
 fn backward_rows<G: Elem>(
     g: &[G],
     xs: &[f32],
@@ -188,7 +184,6 @@ mod avx512 {
     use crate::masks::Elem;
     use crate::simd::{load, steps, store};
 
-    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
     pub(super) unsafe fn forward<O: Elem>(
         xs: &[f32],
@@ -235,7 +230,6 @@ mod avx512 {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
     pub(super) unsafe fn backward<G: Elem>(
         g: &[G],

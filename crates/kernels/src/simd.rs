@@ -1,6 +1,7 @@
 //! AVX-512 pieces the row kernels share: 16-lane steps over a row with a mask for its
-//! tail, and loads/stores of float32 or bf16 storage as float32 vectors. Callers are
-//! functions compiled with `avx512f,avx512dq,avx512bw,avx512vl`.
+//! tail, and loads/stores of float32 or bf16 storage as float32 vectors. The loads and
+//! stores are compiled with exactly the features of their callers (`isa::AVX512_FEATURES`),
+//! so they inline into them and can run nowhere else.
 
 use std::arch::x86_64::*;
 
@@ -25,7 +26,8 @@ pub(crate) fn tail(left: usize) -> __mmask16 {
 }
 
 /// 16 values (masked lanes 0) as float32.
-#[inline(always)]
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
 pub(crate) unsafe fn load<E: Elem>(p: *const E, k: __mmask16) -> __m512 {
     // SAFETY: the caller's mask covers only elements inside the slice.
     unsafe {
@@ -39,7 +41,8 @@ pub(crate) unsafe fn load<E: Elem>(p: *const E, k: __mmask16) -> __m512 {
 }
 
 /// Stores the masked lanes, bf16 rounded to nearest even (NaN to 0x7FC0) like `Bf16`.
-#[inline(always)]
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
 pub(crate) unsafe fn store<E: Elem>(p: *mut E, k: __mmask16, v: __m512) {
     // SAFETY: as in `load`.
     unsafe {

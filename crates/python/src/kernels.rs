@@ -5,9 +5,9 @@ use numpy::PyArrayMethods;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use super::to_py;
-use crate::masks::Bf16;
-use crate::pool::install;
+use crate::errors::to_py;
+use cqdt_common::pool::install;
+use cqdt_kernels::masks::Bf16;
 
 /// A flat float32 or bf16 (int16 bit pattern) array, read-only or writable.
 enum Flat<'py> {
@@ -114,7 +114,7 @@ pub(super) fn dropout_apply<'py>(
     residual: Option<Bound<'py, PyAny>>,
     num_threads: usize,
 ) -> PyResult<()> {
-    use crate::masks::{dropout, dropout_add};
+    use cqdt_kernels::masks::{dropout, dropout_add};
     let inp = flat(&input, "input")?;
     let mut dst = flat_mut(&out, "out")?;
     let residual = residual.map(|r| ro_f32(&r, "residual")).transpose()?;
@@ -177,7 +177,7 @@ pub(super) fn softmax_dropout<'py>(
     seed: u64,
     num_threads: usize,
 ) -> PyResult<()> {
-    use crate::softmax::softmax_dropout as fused;
+    use cqdt_kernels::softmax::softmax_dropout as fused;
     let mut probs = rw_f32(&probs, "probs")?;
     let pr = contiguous(probs.as_slice_mut(), "probs")?;
     let result = match flat_mut(&scores, "scores")? {
@@ -197,7 +197,6 @@ pub(super) fn softmax_dropout<'py>(
 /// `probs`, into `out` (float32 or bf16 bits, like `grad`); GIL released.
 #[pyfunction]
 #[pyo3(signature = (grad, probs, out, n, p, seed, num_threads=0))]
-#[allow(clippy::too_many_arguments)]
 pub(super) fn softmax_dropout_backward<'py>(
     py: Python<'py>,
     grad: Bound<'py, PyAny>,
@@ -208,7 +207,7 @@ pub(super) fn softmax_dropout_backward<'py>(
     seed: u64,
     num_threads: usize,
 ) -> PyResult<()> {
-    use crate::softmax::softmax_dropout_backward as fused;
+    use cqdt_kernels::softmax::softmax_dropout_backward as fused;
     let probs = ro_f32(&probs, "probs")?;
     let pr = contiguous(probs.as_slice(), "probs")?;
     let g = flat(&grad, "grad")?;
@@ -240,53 +239,65 @@ pub(super) fn softmax_dropout_backward<'py>(
     result.map_err(|e| to_py(py, e))
 }
 
-/// Run the training kernels' parallel loops on the OpenMP team behind `gomp_parallel`
-/// (the address of `GOMP_parallel` in the OpenMP runtime torch loaded); 0 = rayon.
-/// `cqdt.runtime.share_openmp_team` calls it. Any other address is a ValueError: it must
-/// be exactly a loaded `GOMP_parallel` symbol, so a wrong number cannot crash the process.
+/// Run the training kernels' parallel loops on the team of the OpenMP runtime that `host`
+/// (the path or soname of a library loaded in this process) links; returns the runtime's
+/// path. ValueError, loops left on rayon, when `host` is not loaded, links no runtime, or
+/// several runtimes are loaded. `cqdt.runtime.share_openmp_team` calls it with torch's.
 #[pyfunction]
-pub(super) fn use_openmp_team(gomp_parallel: usize) -> PyResult<()> {
-    if gomp_parallel != 0 && !crate::team::is_gomp_parallel(gomp_parallel) {
-        return Err(PyValueError::new_err(format!(
-            "use_openmp_team: {gomp_parallel:#x} is not the address of a loaded GOMP_parallel"
-        )));
+pub(super) fn use_openmp_team(host: &str) -> PyResult<String> {
+    if host.is_empty() {
+        // dlopen("") would mean the main program, i.e. whatever the global scope holds
+        return Err(PyValueError::new_err(
+            "use_openmp_team: host must name a library",
+        ));
     }
-    // SAFETY: 0, or (checked above) GOMP_parallel of a loaded OpenMP runtime; runtimes
-    // torch loads stay loaded for the process's life.
-    unsafe { crate::team::use_openmp(gomp_parallel) };
-    Ok(())
+    let host = std::ffi::CString::new(host)
+        .map_err(|_| PyValueError::new_err("use_openmp_team: host contains a NUL byte"))?;
+    cqdt_kernels::team::use_openmp_team(&host)
+        .map_err(|why| PyValueError::new_err(format!("use_openmp_team: {why}")))
+}
+
+/// Run the training kernels' parallel loops on rayon again.
+#[pyfunction]
+pub(super) fn use_rayon() {
+    cqdt_kernels::team::use_rayon()
+}
+
+/// The OpenMP runtimes loaded in this process, by path (libgomp, libiomp5, libomp).
+#[pyfunction]
+pub(super) fn loaded_openmp_runtimes() -> Vec<String> {
+    cqdt_kernels::team::loaded_runtimes()
 }
 
 /// The loops the kernels run now: "avx512" or "portable" (`cqdt.runtime.kernel_path`).
 #[pyfunction]
 pub(super) fn kernel_path() -> &'static str {
-    crate::isa::active().name()
+    cqdt_kernels::isa::active().name()
 }
 
 /// Force the kernels' portable loops for the whole process (`False`: detect again);
 /// overrides `CQDT_KERNELS`.
 #[pyfunction]
 pub(super) fn force_portable_kernels(portable: bool) {
-    crate::isa::force_portable(portable)
+    cqdt_kernels::isa::force_portable(portable)
 }
 
 /// The CPU features the AVX-512 loops are compiled for (all must be present to use them).
 #[pyfunction]
 pub(super) fn avx512_features() -> Vec<&'static str> {
-    crate::isa::AVX512_FEATURES.to_vec()
+    cqdt_kernels::isa::AVX512_FEATURES.to_vec()
 }
 
 /// Whether the kernels' loops run on a registered OpenMP team.
 #[pyfunction]
 pub(super) fn uses_openmp_team() -> bool {
-    crate::team::uses_openmp()
+    cqdt_kernels::team::uses_openmp()
 }
 
 /// LayerNorm of the rows of `x` (float32) into `out` (float32 or bf16 bits), with each
 /// row's mean and 1 / std into `mean`, `rstd`; GIL released.
 #[pyfunction]
 #[pyo3(signature = (x, d, gamma, beta, eps, out, mean, rstd, num_threads=0))]
-#[allow(clippy::too_many_arguments)]
 pub(super) fn layer_norm<'py>(
     py: Python<'py>,
     x: Bound<'py, PyAny>,
@@ -299,7 +310,7 @@ pub(super) fn layer_norm<'py>(
     rstd: Bound<'py, PyAny>,
     num_threads: usize,
 ) -> PyResult<()> {
-    use crate::layernorm::layer_norm as run;
+    use cqdt_kernels::layernorm::layer_norm as run;
     let (x, gamma, beta) = (
         ro_f32(&x, "x")?,
         ro_f32(&gamma, "gamma")?,
@@ -330,7 +341,6 @@ pub(super) fn layer_norm<'py>(
 /// (float32, overwritten); GIL released.
 #[pyfunction]
 #[pyo3(signature = (dy, x, d, gamma, mean, rstd, dx, dgamma, dbeta, num_threads=0))]
-#[allow(clippy::too_many_arguments)]
 pub(super) fn layer_norm_backward<'py>(
     py: Python<'py>,
     dy: Bound<'py, PyAny>,
@@ -344,7 +354,7 @@ pub(super) fn layer_norm_backward<'py>(
     dbeta: Bound<'py, PyAny>,
     num_threads: usize,
 ) -> PyResult<()> {
-    use crate::layernorm::{layer_norm_backward as run, Moments};
+    use cqdt_kernels::layernorm::{layer_norm_backward as run, Moments};
     let (x, gamma) = (ro_f32(&x, "x")?, ro_f32(&gamma, "gamma")?);
     let (mean, rstd) = (ro_f32(&mean, "mean")?, ro_f32(&rstd, "rstd")?);
     let mut dx = rw_f32(&dx, "dx")?;
@@ -370,4 +380,21 @@ pub(super) fn layer_norm_backward<'py>(
         }
     };
     result.map_err(|e| to_py(py, e))
+}
+
+/// Add the kernels' functions to `m` (`cqdt._kernels`).
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(dropout_apply, m)?)?;
+    m.add_function(wrap_pyfunction!(softmax_dropout, m)?)?;
+    m.add_function(wrap_pyfunction!(softmax_dropout_backward, m)?)?;
+    m.add_function(wrap_pyfunction!(layer_norm, m)?)?;
+    m.add_function(wrap_pyfunction!(layer_norm_backward, m)?)?;
+    m.add_function(wrap_pyfunction!(use_openmp_team, m)?)?;
+    m.add_function(wrap_pyfunction!(use_rayon, m)?)?;
+    m.add_function(wrap_pyfunction!(uses_openmp_team, m)?)?;
+    m.add_function(wrap_pyfunction!(loaded_openmp_runtimes, m)?)?;
+    m.add_function(wrap_pyfunction!(kernel_path, m)?)?;
+    m.add_function(wrap_pyfunction!(force_portable_kernels, m)?)?;
+    m.add_function(wrap_pyfunction!(avx512_features, m)?)?;
+    Ok(())
 }

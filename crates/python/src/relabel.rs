@@ -1,10 +1,6 @@
-//! PyO3 bindings: the only file that knows about Python. Each function borrows NumPy
-//! arrays read-only, releases the GIL for the work, and returns owned NumPy arrays.
-//! Core errors become `cqdt.errors.InvalidDatasetError`. The sampler's bindings live in
-//! `sampler.rs` beside this file.
-
-mod kernels;
-mod sampler;
+//! Bindings of the data path (`cqdt-relabel`), registered as `cqdt._relabel`. Each
+//! function borrows NumPy arrays read-only, releases the GIL for the work, and returns
+//! owned NumPy arrays; core errors become `cqdt.InvalidDatasetError`.
 
 use numpy::{
     IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
@@ -13,25 +9,16 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-use crate::episodes::{self, Tail};
-use crate::error::Error;
-use crate::osrl_pf::{self, OsrlOptions};
-use crate::pareto::{self, Augment};
-use crate::pool::install;
-use crate::relabel::{self, Mode};
-use crate::windows;
+use cqdt_common::error::Error;
+use cqdt_common::pool::install;
+use cqdt_relabel::episodes::{self, Tail};
+use cqdt_relabel::osrl_pf::{self, OsrlOptions};
+use cqdt_relabel::pareto::{self, Augment};
+use cqdt_relabel::relabel::{self, Mode};
+use cqdt_relabel::windows;
 
-pub(crate) fn to_py(py: Python<'_>, err: Error) -> PyErr {
-    let msg = err.to_string();
-    match py
-        .import("cqdt.errors")
-        .and_then(|m| m.getattr("InvalidDatasetError"))
-        .and_then(|cls| cls.call1((msg.clone(),)))
-    {
-        Ok(value) => PyErr::from_value(value),
-        Err(_) => PyValueError::new_err(msg),
-    }
-}
+use crate::errors::to_py;
+use crate::sampler;
 
 /// Number of critic rows m, which `q_r` and `q_c` must share.
 fn critic_rows(
@@ -107,7 +94,6 @@ type F32Array<'py> = Bound<'py, PyArray1<f32>>;
 
 #[pyfunction]
 #[pyo3(signature = (rewards, costs, q_r, q_c, offsets, mode, num_threads=0))]
-#[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn label_trajectories<'py>(
     py: Python<'py>,
     rewards: PyReadonlyArray1<'py, f32>,
@@ -157,7 +143,6 @@ fn select_kappa<'py>(
 }
 
 #[pyfunction]
-#[allow(clippy::type_complexity)]
 fn pareto_frontier<'py>(
     py: Python<'py>,
     returns: PyReadonlyArray1<'py, f32>,
@@ -214,7 +199,6 @@ fn augment_paper<'py>(
 
 #[pyfunction]
 #[pyo3(signature = (returns, cost_returns, deg, max_rew_decrease, beta, augment_percent, max_reward, min_reward, seed))]
-#[allow(clippy::too_many_arguments)]
 fn augment_osrl<'py>(
     py: Python<'py>,
     returns: PyReadonlyArray1<'py, f32>,
@@ -252,7 +236,6 @@ fn augment_osrl<'py>(
 
 #[pyfunction]
 #[pyo3(signature = (rewards, costs, rtg, ctg, offsets, starts, k, num_threads=0))]
-#[allow(clippy::too_many_arguments, clippy::type_complexity)]
 fn consistent_windows<'py>(
     py: Python<'py>,
     rewards: PyReadonlyArray1<'py, f32>,
@@ -292,11 +275,11 @@ fn find_non_finite<'py>(
     num_threads: usize,
 ) -> PyResult<Option<usize>> {
     let v = slice(&values, "values")?;
-    Ok(py.detach(|| install(num_threads, || crate::error::find_non_finite(v))))
+    Ok(py.detach(|| install(num_threads, || cqdt_common::error::find_non_finite(v))))
 }
 
-#[pymodule]
-fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
+/// Add the data path's functions to `m` (`cqdt._relabel`).
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?; // the one version, Cargo's
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(returns_to_go, m)?)?;
@@ -308,16 +291,6 @@ fn _relabel(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::dropout_apply, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::softmax_dropout, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::use_openmp_team, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::uses_openmp_team, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::kernel_path, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::force_portable_kernels, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::avx512_features, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::layer_norm, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::layer_norm_backward, m)?)?;
-    m.add_function(wrap_pyfunction!(kernels::softmax_dropout_backward, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
     m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
     Ok(())

@@ -96,7 +96,8 @@ pub(super) unsafe fn backward<G: Elem, O: Elem>(
 }
 
 /// The dropout factors (0 or 1 / (1 - p)) of 16 mask lanes.
-#[inline(always)]
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
 unsafe fn factors(l: *const u16, k: __mmask16, law: Law) -> __m512 {
     // SAFETY: as in `load`.
     unsafe {
@@ -106,39 +107,38 @@ unsafe fn factors(l: *const u16, k: __mmask16, law: Law) -> __m512 {
     }
 }
 
-/// `super::exp` on 16 lanes.
-#[inline(always)]
+/// `super::exp` on 16 lanes (a safe function only where the features are enabled: the
+/// functions above).
+#[inline]
+#[target_feature(enable = "avx512f,avx512dq,avx512bw,avx512vl")]
 fn exp(x: __m512) -> __m512 {
-    // SAFETY: only called from the functions above, which have AVX-512.
-    unsafe {
-        let under = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(-87.0));
-        let over = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(x, _mm512_set1_ps(88.0));
-        let xc = _mm512_mask_mov_ps(x, over, _mm512_set1_ps(88.0));
-        let xc = _mm512_mask_mov_ps(xc, under, _mm512_set1_ps(-87.0));
-        let round = _mm512_set1_ps(12_582_912.0);
-        let t = _mm512_add_ps(
-            _mm512_mul_ps(xc, _mm512_set1_ps(std::f32::consts::LOG2_E)),
-            round,
-        );
-        let k = _mm512_sub_ps(t, round);
-        let r = _mm512_sub_ps(xc, _mm512_mul_ps(k, _mm512_set1_ps(0.693_359_4)));
-        let r = _mm512_sub_ps(r, _mm512_mul_ps(k, _mm512_set1_ps(-2.121_944_4e-4)));
-        let mut poly = _mm512_set1_ps(1.987_569_2e-4);
-        for c in [
-            1.398_199_9e-3,
-            8.333_452e-3,
-            4.166_579_6e-2,
-            1.666_666_5e-1,
-            5e-1,
-        ] {
-            poly = _mm512_add_ps(_mm512_mul_ps(poly, r), _mm512_set1_ps(c));
-        }
-        let y = _mm512_add_ps(
-            _mm512_add_ps(_mm512_mul_ps(poly, _mm512_mul_ps(r, r)), r),
-            _mm512_set1_ps(1.0),
-        );
-        let e = _mm512_sub_epi32(_mm512_castps_si512(t), _mm512_castps_si512(round));
-        let pow2 = _mm512_slli_epi32::<23>(_mm512_add_epi32(e, _mm512_set1_epi32(127)));
-        _mm512_maskz_mov_ps(!under, _mm512_mul_ps(y, _mm512_castsi512_ps(pow2)))
+    let under = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, _mm512_set1_ps(-87.0));
+    let over = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(x, _mm512_set1_ps(88.0));
+    let xc = _mm512_mask_mov_ps(x, over, _mm512_set1_ps(88.0));
+    let xc = _mm512_mask_mov_ps(xc, under, _mm512_set1_ps(-87.0));
+    let round = _mm512_set1_ps(12_582_912.0);
+    let t = _mm512_add_ps(
+        _mm512_mul_ps(xc, _mm512_set1_ps(std::f32::consts::LOG2_E)),
+        round,
+    );
+    let k = _mm512_sub_ps(t, round);
+    let r = _mm512_sub_ps(xc, _mm512_mul_ps(k, _mm512_set1_ps(0.693_359_4)));
+    let r = _mm512_sub_ps(r, _mm512_mul_ps(k, _mm512_set1_ps(-2.121_944_4e-4)));
+    let mut poly = _mm512_set1_ps(1.987_569_2e-4);
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        5e-1,
+    ] {
+        poly = _mm512_add_ps(_mm512_mul_ps(poly, r), _mm512_set1_ps(c));
     }
+    let y = _mm512_add_ps(
+        _mm512_add_ps(_mm512_mul_ps(poly, _mm512_mul_ps(r, r)), r),
+        _mm512_set1_ps(1.0),
+    );
+    let e = _mm512_sub_epi32(_mm512_castps_si512(t), _mm512_castps_si512(round));
+    let pow2 = _mm512_slli_epi32::<23>(_mm512_add_epi32(e, _mm512_set1_epi32(127)));
+    _mm512_maskz_mov_ps(!under, _mm512_mul_ps(y, _mm512_castsi512_ps(pow2)))
 }
