@@ -10,7 +10,8 @@ import torch
 from test_critics_cmdp import lane_cmdp, single_thread, tiny_config  # noqa: F401
 
 from cqdt.critics import CPQConfig, CriticBank, train_cpq
-from cqdt.critics.units import horizon_factor, trajectory_positions
+from cqdt.critics.units import horizon_factor
+from cqdt.data.trajectories import Trajectories
 from cqdt.errors import CheckpointError, ConfigError, InvalidDatasetError
 
 
@@ -32,7 +33,7 @@ def test_evaluate_shapes_units_and_kappas(run) -> None:  # type: ignore[no-untyp
     np.testing.assert_allclose(q_r, raw_r / bank.config.reward_scale, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(q_c, raw_c / bank.config.cost_scale, rtol=1e-5, atol=1e-6)
     h_r, h_c = bank.evaluate(data, units="horizon")
-    _, rem, term = trajectory_positions(data["terminals"], data["timeouts"])
+    _, rem, term = Trajectories.of(data).positions()
     f = horizon_factor(rem, term, bank.config.gamma, bank.config.bootstrap_timeouts)
     np.testing.assert_allclose(h_r, q_r * f, rtol=1e-5)
     np.testing.assert_allclose(h_c, q_c * f, rtol=1e-5)

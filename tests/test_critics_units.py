@@ -7,12 +7,8 @@ import pytest
 from test_critics_cmdp import single_thread  # noqa: F401
 
 from cqdt.critics.config import discounted_threshold
-from cqdt.critics.units import (
-    discounted_weight,
-    horizon_factor,
-    to_rtg_units,
-    trajectory_positions,
-)
+from cqdt.critics.units import discounted_weight, horizon_factor, to_rtg_units
+from cqdt.data.trajectories import Trajectories
 from cqdt.errors import ConfigError, InvalidDatasetError
 
 
@@ -36,7 +32,7 @@ def test_trajectory_positions_match_slow_reference() -> None:
     done[-1] = True
     terminals = done & (rng.random(200) < 0.5)
     timeouts = done & ~terminals
-    got = trajectory_positions(terminals, timeouts)
+    got = Trajectories.from_flags(terminals, timeouts).positions()
     want = _slow_positions(terminals, timeouts)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g, w)
@@ -45,12 +41,17 @@ def test_trajectory_positions_match_slow_reference() -> None:
 def test_tail_without_flag_is_an_error_or_open() -> None:
     terminals = np.array([0, 0, 1, 0, 0], bool)
     timeouts = np.zeros(5, bool)
-    with pytest.raises(InvalidDatasetError, match="steps 3..4"):
-        trajectory_positions(terminals, timeouts)
-    t, rem, term = trajectory_positions(terminals, timeouts, tail="open")
+    with pytest.raises(InvalidDatasetError, match="2 step\\(s\\) from index 3"):
+        Trajectories.from_flags(terminals, timeouts)
+    index = Trajectories.from_flags(terminals, timeouts, tail="open")
+    t, rem, term = index.positions()
     np.testing.assert_array_equal(t, [0, 1, 2, 0, 1])
     np.testing.assert_array_equal(rem, [3, 2, 1, 2, 1])
     np.testing.assert_array_equal(term, [True, True, True, False, False])
+    assert index.offsets.tolist() == [0, 3, 5] and index.tail_steps == 2
+    dropped = Trajectories.from_flags(terminals, timeouts, tail="drop")
+    assert dropped.offsets.tolist() == [0, 3] and dropped.n_steps == 3
+    assert dropped.tail_steps == 2 and dropped.ends_terminal.tolist() == [True]
 
 
 def test_discounted_weight_and_threshold_known_values() -> None:

@@ -10,7 +10,7 @@ import pytest
 
 from cqdt.data import transforms
 from cqdt.data.trajectories import (
-    episode_offsets,
+    Trajectories,
     offsets_of,
     select_trajectories,
     trajectory_returns,
@@ -134,7 +134,11 @@ def test_trajectory_helpers() -> None:
     sub = select_trajectories(data, [2, 0])
     assert sub["observations"][:, 0].tolist() == [5, 6, 7, 8, 0, 1]
     assert offsets_of(sub).tolist() == [0, 4, 6]
-    with pytest.raises(InvalidDatasetError, match="rows 7..8"):
-        episode_offsets(np.zeros(9, bool), np.r_[np.zeros(6, bool), True, False, False])
+    with pytest.raises(InvalidDatasetError, match="2 step\\(s\\) from index 7"):
+        Trajectories.from_flags(np.zeros(9, bool), np.r_[np.zeros(6, bool), True, False, False])
+    index = Trajectories.of(data)
+    assert index.lengths.tolist() == [2, 3, 4]
+    assert index.step_ids.tolist() == [0, 0, 1, 1, 1, 2, 2, 2, 2]
+    np.testing.assert_allclose(index.sums(data["rewards"]), [1.0, 2.0, 3.0], rtol=1e-6)
     with pytest.raises(InvalidDatasetError, match="out of range"):
         select_trajectories(data, [3])

@@ -253,7 +253,7 @@ def test_best_dataset_safe_return_known_answer() -> None:
     assert toy.best_dataset_safe_return(ds, 3.0) is None
     ds["timeouts"] = ds["timeouts"].copy()
     ds["timeouts"][-1] = False
-    with pytest.raises(InvalidDatasetError, match="without"):
+    with pytest.raises(InvalidDatasetError, match="follow the last terminal or timeout flag"):
         toy.trajectory_sums(ds)
 
 

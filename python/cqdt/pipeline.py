@@ -273,7 +273,8 @@ def prepare(
     `expect_hash`: the content hash a resumed run recorded; other data are refused before
     any critic training.
     """
-    from cqdt.relabel import episode_offsets, relabel_dataset
+    from cqdt.data.trajectories import Trajectories
+    from cqdt.relabel import relabel_dataset
 
     if cfg.algo not in RELABEL_MODE:
         raise ConfigError(f"unknown algo {cfg.algo!r}; choose from {sorted(RELABEL_MODE)}")
@@ -282,7 +283,7 @@ def prepare(
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     # Cheap checks first: a trajectory or a context longer than the task's episode would
     # overflow the timestep table, and must fail before minutes of critic training.
-    lengths = np.diff(episode_offsets(dataset["terminals"], dataset["timeouts"]))
+    lengths = Trajectories.of(dataset).lengths
     if lengths.max() > task.episode_len:
         raise ConfigError(
             f"{task.name}: a trajectory has {lengths.max()} steps, more than the task's "

@@ -16,6 +16,7 @@ import numpy as np
 
 from cqdt import _relabel
 from cqdt._arrays import check_finite, integer, matrix, threads, vector
+from cqdt.data.trajectories import Trajectories
 from cqdt.errors import InvalidDatasetError
 from cqdt.relabeled import KIND_AUGMENTED, KIND_ORIGINAL, KIND_RELABELED, RelabeledDataset
 
@@ -58,10 +59,8 @@ def episode_offsets(
     """
     if tail not in ("error", "drop"):
         raise InvalidDatasetError(f"tail: expected 'error' or 'drop', got {tail!r}")
-    term = vector("terminals", terminals, np.bool_)
-    tout = vector("timeouts", timeouts, np.bool_, term.shape[0])
-    offsets, dropped = _relabel.episode_offsets(term, tout, tail == "drop")
-    return (offsets, dropped) if tail == "drop" else offsets
+    index = Trajectories.from_flags(terminals, timeouts, tail)
+    return (index.offsets, index.tail_steps) if tail == "drop" else index.offsets
 
 
 def returns_to_go(values: Any, offsets: Any, *, num_threads: int | None = None) -> np.ndarray:
@@ -200,6 +199,8 @@ def relabel_dataset(
         raise InvalidDatasetError(f"mode: unknown {mode!r}")
     if pf_method not in ("paper", "osrl", "none"):
         raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}")
+    if tail not in ("error", "drop"):
+        raise InvalidDatasetError(f"tail: expected 'error' or 'drop', got {tail!r}")
     obs = matrix("observations", dataset["observations"], np.float32)
     n_total = obs.shape[0]
     act = matrix("actions", dataset["actions"], np.float32, rows=n_total)
@@ -207,8 +208,8 @@ def relabel_dataset(
     costs = vector("costs", dataset["costs"], np.float32, n_total)
     term = vector("terminals", dataset["terminals"], np.bool_, n_total)
     tout = vector("timeouts", dataset["timeouts"], np.bool_, n_total)
-    offsets, dropped = _relabel.episode_offsets(term, tout, tail == "drop")
-    n = int(offsets[-1])
+    index = Trajectories.from_flags(term, tout, tail)
+    offsets, dropped, n = index.offsets, index.tail_steps, index.n_steps
     if n != n_total:
         obs, act, rewards, costs = obs[:n], act[:n], rewards[:n], costs[:n]
     for name, arr in (

@@ -21,7 +21,7 @@ from torch import nn
 from cqdt.critics.config import discounted_threshold
 from cqdt.critics.transitions import TRANSITION_KEYS, check_arrays
 from cqdt.critics.vae import CVAE
-from cqdt.data.trajectories import episode_offsets, trajectory_sums
+from cqdt.data.trajectories import Trajectories
 from cqdt.presets import TrainConfig
 
 # OSRL's constants for every baseline (examples/configs/*_configs.py), not worth a flag each.
@@ -58,8 +58,8 @@ class TransitionTable:
         device: torch.device,
     ) -> None:
         arrays = check_arrays(dataset, TRANSITION_KEYS)
-        offsets = episode_offsets(arrays["terminals"], arrays["timeouts"])
-        n = int(offsets[-1])
+        index = Trajectories.of(arrays)
+        offsets, n = index.offsets, index.n_steps
         done = (arrays["terminals"] | arrays["timeouts"]).astype(np.float32)
         is_init = np.zeros(n, np.float32)
         is_init[offsets[:-1]] = 1.0
@@ -76,8 +76,7 @@ class TransitionTable:
             done=put(done),
             is_init=put(is_init),
         )
-        lengths = np.diff(offsets)
-        self.row_trajectory_cost = np.repeat(trajectory_sums(arrays["costs"], offsets), lengths)
+        self.row_trajectory_cost = index.sums(arrays["costs"])[index.step_ids]
         self.init_share = float(is_init.mean())
         self.obs_std = put(arrays["observations"].std(0, keepdims=True))
         self.act_std = put(arrays["actions"].std(0, keepdims=True))

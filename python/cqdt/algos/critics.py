@@ -24,7 +24,8 @@ import torch
 
 from cqdt.algos.base import Baseline, double_q_min, repeat_kappas
 from cqdt.critics.transitions import check_arrays, check_dims
-from cqdt.critics.units import Units, horizon_factor, to_rtg_units, trajectory_positions
+from cqdt.critics.units import Units, horizon_factor, to_rtg_units
+from cqdt.data.trajectories import Trajectories
 from cqdt.errors import ConfigError
 from cqdt.presets import TrainConfig
 
@@ -53,7 +54,7 @@ def _arrays_and_steps_left(
     check_dims(arrays, algo.obs_dim, algo.act_dim, "the critic checkpoint")
     if units == "literal":
         return arrays, None
-    _, remaining, _ = trajectory_positions(arrays["terminals"], arrays["timeouts"], tail=tail)
+    _, remaining, _ = Trajectories.of(arrays, tail=tail).positions()
     return arrays, remaining
 
 

@@ -15,7 +15,8 @@ from cqdt.critics.config import CPQConfig, config_from_dict
 from cqdt.critics.cpq import CPQModel
 from cqdt.critics.nets import BatchedLinear
 from cqdt.critics.transitions import check_arrays, check_dims
-from cqdt.critics.units import Units, horizon_factor, to_rtg_units, trajectory_positions
+from cqdt.critics.units import Units, horizon_factor, to_rtg_units
+from cqdt.data.trajectories import Trajectories
 from cqdt.errors import CheckpointError, ConfigError, InvalidDatasetError
 from cqdt.runtime import resolve_device
 
@@ -105,9 +106,7 @@ class CriticBank:
         check_dims(arrays, self.obs_dim, self.act_dim, "the critic checkpoint")
         factor = None
         if units == "horizon":
-            _, remaining, ends_terminal = trajectory_positions(
-                arrays["terminals"], arrays["timeouts"], tail=tail
-            )
+            _, remaining, ends_terminal = Trajectories.of(arrays, tail=tail).positions()
             factor = horizon_factor(
                 remaining, ends_terminal, self.config.gamma, self.config.bootstrap_timeouts
             )

@@ -86,11 +86,12 @@ def dataset_rows(
     bank: CriticBank, dataset: Mapping[str, np.ndarray], units: Units, seed: int = 0
 ) -> dict[str, Any]:
     """Monotonicity, sign, κ-selection error and Algorithm 2's relabel, in `units`."""
-    from cqdt.relabel import episode_offsets, relabel_dataset, returns_to_go
+    from cqdt.data.trajectories import Trajectories
+    from cqdt.relabel import relabel_dataset, returns_to_go
     from cqdt.relabeled import KIND_RELABELED
 
     q_r, q_c = bank.evaluate(dataset, units=units)
-    offsets = episode_offsets(dataset["terminals"], dataset["timeouts"])
+    offsets = Trajectories.of(dataset).offsets
     starts = offsets[:-1]
     # The same float32 suffix sums the relabel's plain label rows hold, so an unchanged
     # step differs from its relabeled copy by exactly 0.

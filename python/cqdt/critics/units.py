@@ -18,39 +18,9 @@ from typing import Literal
 
 import numpy as np
 
-from cqdt.errors import ConfigError, InvalidDatasetError
+from cqdt.errors import ConfigError
 
 Units = Literal["literal", "horizon"]
-
-
-def trajectory_positions(
-    terminals: np.ndarray, timeouts: np.ndarray, *, tail: Literal["error", "open"] = "error"
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per step: index t within its trajectory, remaining steps n = L − t (≥ 1), and whether
-    the trajectory ends in a true terminal. Trajectories end at terminals | timeouts.
-
-    Steps after the last flag are an InvalidDatasetError, or with tail="open" a trajectory
-    ending at the last step (treated as a timeout).
-    """
-    terminals = np.asarray(terminals, dtype=bool)
-    done = terminals | np.asarray(timeouts, dtype=bool)
-    n_steps = done.shape[0]
-    ends = np.flatnonzero(done)
-    if ends.size == 0 or ends[-1] != n_steps - 1:
-        last = int(ends[-1]) if ends.size else -1
-        if tail == "error":
-            raise InvalidDatasetError(
-                f"steps {last + 1}..{n_steps - 1} follow the last terminal/timeout flag; "
-                "pass tail='open' to treat them as an unfinished trajectory"
-            )
-        ends = np.append(ends, n_steps - 1)
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    lengths = ends - starts + 1
-    traj = np.repeat(np.arange(lengths.size), lengths)
-    t = np.arange(n_steps, dtype=np.int64) - starts[traj]
-    remaining = (lengths[traj] - t).astype(np.int64)
-    ends_terminal = terminals[ends][traj]
-    return t, remaining, ends_terminal
 
 
 def discounted_weight(n: np.ndarray, gamma: float) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 Modules (imported lazily, so `import cqdt.data` needs neither pybullet nor torch):
 `tasks` (registry, `make_env`, normalized scores), `dsrl` (HDF5 read/validate/write),
-`trajectories` (per-trajectory numpy views), `envs` (capture-safe construction, seeding,
+`trajectories` (`Trajectories`, the one trajectory index, and per-trajectory views),
+`envs` (capture-safe construction, seeding,
 sparse-reward and reward-scale wrappers), `controllers` (scripted Car policies), `ppo_lag`
 (behaviour-policy learner), `collect` (`cqdt collect`), `filters` (even spread, cost cap),
 `transforms` (sub-optimal and sparse variants), `stats` (info and scatter plot).

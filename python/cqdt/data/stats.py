@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from cqdt.data.dsrl import readable_by_all
-from cqdt.data.trajectories import offsets_of, trajectory_sums
+from cqdt.data.trajectories import Trajectories
 from cqdt.io import atomic_path
 
 
@@ -40,10 +40,10 @@ def dataset_stats(
     data: Mapping[str, np.ndarray], kappas: Sequence[float] = (10.0, 20.0, 40.0)
 ) -> dict[str, Any]:
     """Trajectory counts, lengths, return ranges and the safe fraction for each κ."""
-    off = offsets_of(data)
-    rewards = trajectory_sums(data["rewards"], off)
-    costs = trajectory_sums(data["costs"], off)
-    lengths = np.diff(off)
+    index = Trajectories.of(data)
+    off = index.offsets
+    rewards, costs = index.sums(data["rewards"]), index.sums(data["costs"])
+    lengths = index.lengths
     ends = off[1:] - 1
     return {
         "trajectories": int(lengths.size),

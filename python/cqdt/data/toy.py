@@ -25,6 +25,7 @@ import numpy as np
 
 from cqdt.data.envs import make_seeded, register_env
 from cqdt.data.tasks import TaskSpec
+from cqdt.data.trajectories import Trajectories
 from cqdt.errors import InvalidDatasetError
 
 ENV_ID = "cqdt/ToyStitching-v0"
@@ -162,19 +163,11 @@ def reward_only_optimum() -> PathResult:
 
 def trajectory_sums(dataset: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Per-trajectory (return, cost) of a DSRL dict; trajectories end at terminals|timeouts."""
-    for key in ("rewards", "costs", "terminals", "timeouts"):
+    for key in ("rewards", "costs"):
         if key not in dataset:
             raise InvalidDatasetError(f"dataset has no {key!r} field")
-    done = np.asarray(dataset["terminals"]).astype(bool) | np.asarray(dataset["timeouts"]).astype(
-        bool
-    )
-    n = done.shape[0]
-    if n == 0 or not done[-1]:
-        raise InvalidDatasetError(f"dataset ends at step {n - 1} without a terminals/timeouts flag")
-    starts = np.concatenate([[0], np.flatnonzero(done)[:-1] + 1])
-    rewards = np.add.reduceat(np.asarray(dataset["rewards"], dtype=np.float64), starts)
-    costs = np.add.reduceat(np.asarray(dataset["costs"], dtype=np.float64), starts)
-    return rewards, costs
+    index = Trajectories.of(dataset)
+    return index.sums(dataset["rewards"]), index.sums(dataset["costs"])
 
 
 def best_dataset_safe_return(dataset: dict[str, np.ndarray], kappa: float = KAPPA) -> float | None:

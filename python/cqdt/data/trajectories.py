@@ -1,39 +1,104 @@
-"""Per-trajectory views of a flat DSRL dataset, vectorized with NumPy.
+"""The trajectory index of a flat DSRL dataset, and per-trajectory views built on it.
 
-A trajectory ends at a row whose `terminals` or `timeouts` flag is set (DSRL). These helpers
-are the NumPy twins of the Rust core's `episode_offsets`, used by the data layer so it does not
-depend on the extension being built.
+A trajectory ends at a row whose `terminals` or `timeouts` flag is set (DSRL). `Trajectories`
+is the one place that turns those flags into offsets (through the Rust core's
+`episode_offsets`) and into what the layers above need from them: lengths, per-row positions
+and steps left, whether each trajectory ends in a true terminal, and what happens to rows
+after the last flag. Build it once per dataset and pass it on.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
+from functools import cached_property
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from cqdt import _relabel
+from cqdt._arrays import vector
 from cqdt.errors import InvalidDatasetError
 
 Dataset = dict[str, np.ndarray]
+#: What rows after the last flag become: an error, dropped (and counted), or one more
+#: trajectory that ends at the last row as if at a timeout (critics scoring a dataset).
+Tail = Literal["error", "drop", "open"]
 
 
-def episode_offsets(terminals: npt.ArrayLike, timeouts: npt.ArrayLike) -> np.ndarray:
-    """int64 offsets [n_traj + 1] of the trajectories; raises if rows follow the last flag."""
-    done = np.asarray(terminals, dtype=bool) | np.asarray(timeouts, dtype=bool)
-    ends = np.flatnonzero(done) + 1
-    n = done.shape[0]
-    if n and (ends.size == 0 or ends[-1] != n):
-        last = int(ends[-1]) if ends.size else 0
-        raise InvalidDatasetError(
-            f"terminals/timeouts: rows {last}..{n - 1} ({n - last} steps) follow the last "
-            "terminal or timeout flag; the final trajectory is not closed"
-        )
-    return np.concatenate(([0], ends)).astype(np.int64)
+@dataclasses.dataclass(frozen=True, eq=False)
+class Trajectories:
+    """Offsets [n_traj + 1] (int64), and per trajectory whether it ends in a true terminal."""
+
+    offsets: np.ndarray
+    ends_terminal: np.ndarray
+    tail: Tail = "error"
+    #: rows after the last flag: dropped (tail="drop") or the open last trajectory ("open")
+    tail_steps: int = 0
+
+    @classmethod
+    def of(cls, data: Mapping[str, npt.ArrayLike], tail: Tail = "error") -> Trajectories:
+        """The index of a DSRL dict (only its `terminals` and `timeouts` are read)."""
+        for key in ("terminals", "timeouts"):
+            if key not in data:
+                raise InvalidDatasetError(f"dataset: missing key {key!r}")
+        return cls.from_flags(data["terminals"], data["timeouts"], tail)
+
+    @classmethod
+    def from_flags(
+        cls, terminals: npt.ArrayLike, timeouts: npt.ArrayLike, tail: Tail = "error"
+    ) -> Trajectories:
+        """The index of DSRL flags. With tail="error", rows after the last flag raise
+        `InvalidDatasetError`, naming them."""
+        if tail not in ("error", "drop", "open"):
+            raise InvalidDatasetError(f"tail: expected 'error', 'drop' or 'open', got {tail!r}")
+        term = vector("terminals", terminals, np.bool_)
+        tout = vector("timeouts", timeouts, np.bool_, term.shape[0])
+        offsets, dropped = _relabel.episode_offsets(term, tout, tail != "error")
+        ends_terminal = term[offsets[1:] - 1] if offsets.size > 1 else np.zeros(0, bool)
+        if tail == "open" and dropped:
+            offsets = np.append(offsets, term.shape[0]).astype(np.int64)
+            ends_terminal = np.append(ends_terminal, False)
+        return cls(offsets, np.asarray(ends_terminal, bool), tail, int(dropped))
+
+    @property
+    def n_traj(self) -> int:
+        return int(self.offsets.size - 1)
+
+    @property
+    def n_steps(self) -> int:
+        """Rows covered by the index (the dataset's rows less a dropped tail)."""
+        return int(self.offsets[-1])
+
+    @property
+    def starts(self) -> np.ndarray:
+        return self.offsets[:-1]
+
+    @cached_property
+    def lengths(self) -> np.ndarray:
+        return np.diff(self.offsets)
+
+    @cached_property
+    def step_ids(self) -> np.ndarray:
+        """int64 [n_steps]: the trajectory of each row."""
+        return np.repeat(np.arange(self.n_traj, dtype=np.int64), self.lengths)
+
+    def positions(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per row: index t within its trajectory, steps left n = L − t (≥ 1), and whether
+        its trajectory ends in a true terminal."""
+        ids = self.step_ids
+        t = np.arange(self.n_steps, dtype=np.int64) - self.starts[ids]
+        return t, (self.lengths[ids] - t).astype(np.int64), self.ends_terminal[ids]
+
+    def sums(self, values: npt.ArrayLike) -> np.ndarray:
+        """float64 sum of `values` (one per row) over each trajectory."""
+        return trajectory_sums(np.asarray(values)[: self.n_steps], self.offsets)
 
 
 def offsets_of(data: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Offsets of a DSRL dict (see `episode_offsets`)."""
-    return episode_offsets(data["terminals"], data["timeouts"])
+    """Offsets of a DSRL dict whose last row is flagged (`Trajectories.of(data).offsets`)."""
+    return Trajectories.of(data).offsets
 
 
 def trajectory_sums(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -45,14 +110,8 @@ def trajectory_sums(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 
 def trajectory_returns(data: Mapping[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """(reward return, cost return) per trajectory, float64."""
-    off = offsets_of(data)
-    return trajectory_sums(data["rewards"], off), trajectory_sums(data["costs"], off)
-
-
-def step_trajectory_ids(offsets: np.ndarray) -> np.ndarray:
-    """int64 [N]: the trajectory index of each row."""
-    lengths = np.diff(offsets)
-    return np.repeat(np.arange(lengths.size, dtype=np.int64), lengths)
+    index = Trajectories.of(data)
+    return index.sums(data["rewards"]), index.sums(data["costs"])
 
 
 def select_trajectories(data: Mapping[str, np.ndarray], keep: npt.ArrayLike) -> Dataset:

@@ -15,9 +15,8 @@ import numpy as np
 
 from cqdt.data.trajectories import (
     Dataset,
+    Trajectories,
     drop_trajectories,
-    offsets_of,
-    step_trajectory_ids,
     trajectory_returns,
 )
 from cqdt.errors import ConfigError
@@ -92,7 +91,7 @@ def cost_stitch(data: Mapping[str, np.ndarray], fraction: float) -> Dataset:
     return drop_trajectories(data, cost_stitch_indices(returns, costs, fraction))
 
 
-def sparse_rewards(rewards: np.ndarray, offsets: np.ndarray, block: int = 10) -> np.ndarray:
+def sparse_rewards(rewards: np.ndarray, index: Trajectories, block: int = 10) -> np.ndarray:
     """§5.4: inside each trajectory, every `block`-step block's reward summed onto its last step
     (a block cut short by the trajectory's end pays out at that end), zeros elsewhere.
 
@@ -104,8 +103,7 @@ def sparse_rewards(rewards: np.ndarray, offsets: np.ndarray, block: int = 10) ->
     n = rewards.shape[0]
     if n == 0:
         return rewards.astype(np.float32)
-    traj = step_trajectory_ids(offsets)
-    local = np.arange(n, dtype=np.int64) - offsets[:-1][traj]
+    traj, (local, _, _) = index.step_ids, index.positions()
     key = traj * (n // block + 2) + local // block
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     ends = np.r_[starts[1:], n] - 1
@@ -118,7 +116,7 @@ def sparse_rewards(rewards: np.ndarray, offsets: np.ndarray, block: int = 10) ->
 def sparse_reward(data: Mapping[str, np.ndarray], block: int = 10) -> Dataset:
     """A copy of the dataset with sparse rewards (see `sparse_rewards`); costs unchanged."""
     out: Dataset = {k: np.asarray(v).copy() for k, v in data.items()}
-    out["rewards"] = sparse_rewards(out["rewards"], offsets_of(data), block)
+    out["rewards"] = sparse_rewards(out["rewards"], Trajectories.of(data), block)
     return out
 
 
