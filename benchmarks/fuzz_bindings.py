@@ -9,9 +9,10 @@ suite runs this script in a subprocess and checks its exit code).
 
     python benchmarks/fuzz_bindings.py --cases 1000000 --seed 0   # prints JSON
 
-All 24 bindings, `use_openmp_team(host)` included: it takes the name of a loaded library and
-must refuse anything that is not one linking an OpenMP runtime (the system's libgomp, loaded
-here when installed, is its valid case).
+All 23 bindings: the sampler's constructor and its `sample_into` among them, and
+`use_openmp_team(host)`, which takes the name of a loaded library and must refuse anything
+that is not one linking an OpenMP runtime (the system's libgomp, loaded here when
+installed, is its valid case).
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ def valid_calls(
     x = rng.normal(size=rows * 8).astype(np.float32)  # rows of 8, flat as the kernels take them
     arrays = _sampler_arrays(d, rng)
     k, b = int(rng.integers(1, 4)), int(rng.integers(1, 4))
+    n_traj = d["offsets"].size - 1
     r, kk = _relabel, _kernels
     return {
         "episode_offsets": (r.episode_offsets, [d["flags"], np.zeros(n, bool), False]),
@@ -132,7 +134,6 @@ def valid_calls(
             r.consistent_windows,
             [d["f32n"], d["f32n"], d["f32n"], d["f32n"], d["offsets"], np.array([0]), k, 1],
         ),
-        "build_cdf": (r.build_cdf, [np.abs(rng.normal(size=3))]),
         "find_non_finite": (r.find_non_finite, [d["f32n"], 1]),
         "dropout_apply": (kk.dropout_apply, [x, np.empty_like(x), 0.1, 0, None, 1]),
         "softmax_dropout": (kk.softmax_dropout, [x, np.empty_like(x), 8, 0.1, 0, 1]),
@@ -169,10 +170,13 @@ def valid_calls(
                 1,
             ],
         ),
-        "validate_sampler": (r.validate_sampler, [arrays]),
-        "sample_windows_into": (
-            r.sample_windows_into,
-            [arrays, None, k, bool(rng.integers(2)), 0, 0, _out(d, b, k), 1],
+        "WindowSampler": (
+            r.WindowSampler,
+            [arrays, k, bool(rng.integers(2)), 0, np.abs(rng.normal(size=n_traj)) + 0.1],
+        ),
+        "WindowSampler.sample_into": (
+            r.WindowSampler(arrays, k, bool(rng.integers(2)), 0).sample_into,
+            [0, _out(d, b, k), 1],
         ),
         "uses_openmp_team": (kk.uses_openmp_team, []),
         "kernel_path": (kk.kernel_path, []),

@@ -29,7 +29,7 @@ def test_twenty_thousand_hostile_cases_end_without_a_panic() -> None:
     assert done.returncode == 0, done.stderr[-2000:]  # an abort would be a signal code
     result = json.loads(done.stdout)
     assert result["panics"] == 0 and result["cases"] == 20000
-    assert result["bindings"] == 24
+    assert result["bindings"] == 23
     reached = {k.split(":")[0] for k, v in result["outcomes"].items() if k.endswith(": ok")}
     # every binding also ran on valid input (the team bridge's needs a system libgomp)
     assert len(reached) == result["bindings"] - (_installed("gomp") is None)
@@ -144,7 +144,7 @@ def test_two_openmp_runtimes_keep_rayon_rather_than_guess() -> None:
     assert "several OpenMP runtimes are loaded" in result["found"], result
 
 
-def test_the_raw_gather_validates_its_table() -> None:
+def test_the_sampler_validates_and_owns_its_table() -> None:
     n = 6
     f = np.zeros(n, np.float32)
     arrays = {
@@ -178,4 +178,11 @@ def test_the_raw_gather_validates_its_table() -> None:
     from cqdt.errors import InvalidDatasetError
 
     with pytest.raises(InvalidDatasetError, match="source"):
-        _relabel.sample_windows_into(arrays, None, k, False, 0, 0, out, 1)
+        _relabel.WindowSampler(arrays, k, False, 0)
+    arrays["source"] = np.array([0, 1])
+    sampler = _relabel.WindowSampler(arrays, k, False, 0)
+    arrays["source"][1] = 5  # the sampler owns its copy of the table
+    sampler.sample_into(0, out, 1)
+    assert out["mask"].sum() > 0
+    with pytest.raises(ValueError, match="shared with another buffer"):
+        sampler.sample_into(0, {**out, "costs": out["rewards"]}, 1)

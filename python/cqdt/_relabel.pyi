@@ -1,7 +1,7 @@
 """Typed stubs of `cqdt._relabel`: the data path's bindings (crates/python/src/relabel.rs,
 over crates/relabel), a submodule of the extension `cqdt._native`."""
 
-from typing import Any
+from typing import Any, final
 
 import numpy as np
 import numpy.typing as npt
@@ -12,19 +12,17 @@ _I64 = npt.NDArray[np.int64]
 _Bool = npt.NDArray[np.bool_]
 
 __all__ = [
+    "WindowSampler",
     "__version__",
     "augment_osrl",
     "augment_paper",
-    "build_cdf",
     "consistent_windows",
     "episode_offsets",
     "find_non_finite",
     "label_trajectories",
     "pareto_frontier",
     "returns_to_go",
-    "sample_windows_into",
     "select_kappa",
-    "validate_sampler",
 ]
 __version__: str
 
@@ -65,16 +63,20 @@ def consistent_windows(
     k: int,
     num_threads: int = 0,
 ) -> tuple[_F32, _F32, _F32]: ...
-def build_cdf(weights: _F64) -> _F64: ...
 def find_non_finite(values: _F32, num_threads: int = 0) -> int | None: ...
-def validate_sampler(arrays: dict[str, Any]) -> None: ...
-def sample_windows_into(
-    arrays: dict[str, Any],
-    cdf: _F64 | None,
-    k: int,
-    full_windows: bool,
-    seed: int,
-    batch_index: int,
-    out: dict[str, Any],
-    num_threads: int = 0,
-) -> None: ...
+
+@final
+class WindowSampler:
+    """The trajectory table validated once; batches gathered into caller buffers."""
+
+    def __new__(
+        cls,
+        arrays: dict[str, Any],
+        k: int,
+        full_windows: bool,
+        seed: int,
+        weights: _F64 | None = None,
+    ) -> WindowSampler: ...
+    @property
+    def n_traj(self) -> int: ...
+    def sample_into(self, batch_index: int, out: dict[str, Any], num_threads: int = 0) -> None: ...

@@ -8,7 +8,7 @@ resumed run continues the exact sequence (`state_dict` / `load_state_dict`).
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 
@@ -76,17 +76,17 @@ class SequenceSampler:
         self.seed = integer("seed", seed) & (2**64 - 1)
         self.window = window
         self.num_threads = threads(num_threads)
-        self._arrays: dict[str, Any] = data.sampler_arrays()
-        # The index arrays are the sampler's own (small: one entry per trajectory), frozen
-        # and validated once: a later write into `data.source` or `data.offsets` cannot
-        # send the Rust gather out of bounds, nor change what this sampler draws.
-        for key in ("offsets", "source", "label_start"):
-            own = np.array(self._arrays[key], copy=True)
-            own.flags.writeable = False
-            self._arrays[key] = own
-        _relabel.validate_sampler(self._arrays)
         w = trajectory_weights(data, weights, cost_offset=cost_offset)
-        self._cdf = None if w is None else _relabel.build_cdf(np.ascontiguousarray(w))
+        # Rust owns a copy of the trajectory table and the weights, validated once here: a
+        # later write into `data.source` or `data.offsets` cannot send the gather out of
+        # bounds, nor change what this sampler draws.
+        self._native = _relabel.WindowSampler(
+            data.sampler_arrays(),
+            self.context_len,
+            window == "full",
+            self.seed,
+            None if w is None else np.ascontiguousarray(w),
+        )
         self.batch_index = 0
 
     def buffers(self, batch_size: int) -> dict[str, np.ndarray]:
@@ -130,16 +130,7 @@ class SequenceSampler:
             raise InvalidDatasetError(
                 f"out: buffers hold {out['mask'].shape[0]} windows, asked for {batch_size}"
             )
-        _relabel.sample_windows_into(
-            self._arrays,
-            self._cdf,
-            self.context_len,
-            self.window == "full",
-            self.seed,
-            batch_index,
-            out,
-            self.num_threads,
-        )
+        self._native.sample_into(batch_index, out, self.num_threads)
         return out
 
     def state_dict(self) -> dict[str, int]:

@@ -302,10 +302,14 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
         desc=f"train {cfg.algo}",
         dynamic_ncols=True,
     )
+    # One set of batch buffers for the whole run: each step has finished with its batch (on
+    # CPU the tensors alias these arrays) before the next one is gathered into them.
+    buffers = sampler.buffers(cfg.batch_size)
     with MetricsLogger(out) as metrics:
         while trainer.step_count < cfg.update_steps:
             try:
-                stats = trainer.step(batch_to_tensors(sampler.sample(cfg.batch_size), device))
+                batch = sampler.sample(cfg.batch_size, out=buffers)
+                stats = trainer.step(batch_to_tensors(batch, device))
             except NonFiniteError as err:
                 raise NonFiniteError(f"{err}; {_last_good(ckpt)}") from None
             done = trainer.step_count

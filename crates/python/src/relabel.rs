@@ -289,9 +289,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(augment_paper, m)?)?;
     m.add_function(wrap_pyfunction!(augment_osrl, m)?)?;
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
-    m.add_function(wrap_pyfunction!(sampler::build_cdf, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;
-    m.add_function(wrap_pyfunction!(sampler::validate_sampler, m)?)?;
-    m.add_function(wrap_pyfunction!(sampler::sample_windows_into, m)?)?;
+    m.add_class::<sampler::WindowSampler>()?;
     Ok(())
 }

@@ -1,8 +1,8 @@
-//! Bindings of the batch sampler: trajectory weights → CDF, one-time validation of the
-//! borrowed arrays, and the parallel gather into caller-owned NumPy buffers.
+//! Bindings of the batch sampler: `WindowSampler`, which validates its table once and then
+//! gathers batches in parallel into caller-owned NumPy buffers.
 
 use numpy::{
-    IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
     PyReadwriteArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
@@ -12,18 +12,8 @@ use pyo3::types::PyDict;
 use crate::errors::to_py;
 use crate::relabel::{slice, slice2};
 use cqdt_common::pool::install;
-use cqdt_relabel::sampler::{self, Batch, Steps, Table, WindowMode};
+use cqdt_relabel::sampler::{Batch, Index, StepData, Steps, Table, WindowMode};
 use cqdt_relabel::windows;
-
-#[pyfunction]
-pub(crate) fn build_cdf<'py>(
-    py: Python<'py>,
-    weights: PyReadonlyArray1<'py, f64>,
-) -> PyResult<Bound<'py, PyArray1<f64>>> {
-    let w = slice(&weights, "weights")?;
-    let cdf = sampler::build_cdf(w).map_err(|e| to_py(py, e))?;
-    Ok(cdf.into_pyarray(py))
-}
 
 /// Borrowed arrays of one sampler, grouped so the signature stays readable.
 #[derive(FromPyObject)]
@@ -65,13 +55,6 @@ impl<'py> SamplerArrays<'py> {
     }
 }
 
-#[pyfunction]
-pub(crate) fn validate_sampler<'py>(py: Python<'py>, arrays: SamplerArrays<'py>) -> PyResult<()> {
-    let (steps, table) = arrays.views()?;
-    py.detach(|| sampler::validate(&steps, &table))
-        .map_err(|e| to_py(py, e))
-}
-
 /// Borrow `out[key]` writable and check its shape.
 fn out_array<'py, T: numpy::Element>(
     out: &Bound<'py, PyDict>,
@@ -100,60 +83,156 @@ fn out_array<'py, T: numpy::Element>(
     Ok(arr)
 }
 
-/// Fill the caller's batch buffers (see `SequenceSampler.buffers`) in place, in parallel.
-#[pyfunction]
-#[pyo3(signature = (arrays, cdf, k, full_windows, seed, batch_index, out, num_threads=0))]
-pub(crate) fn sample_windows_into<'py>(
-    py: Python<'py>,
-    arrays: SamplerArrays<'py>,
-    cdf: Option<PyReadonlyArray1<'py, f64>>,
+/// The Rust side of `cqdt.SequenceSampler`: the trajectory table and weights copied and
+/// validated once at construction, and references to the per-step arrays, which each batch
+/// borrows read-only (their lengths re-checked, O(1)) while it fills the caller's buffers.
+#[pyclass(module = "cqdt._relabel", frozen)]
+pub(crate) struct WindowSampler {
+    index: Index,
+    observations: Py<PyArray2<f32>>,
+    actions: Py<PyArray2<f32>>,
+    rewards: Py<PyArray1<f32>>,
+    costs: Py<PyArray1<f32>>,
+    rtg_labels: Py<PyArray1<f32>>,
+    ctg_labels: Py<PyArray1<f32>>,
     k: usize,
-    full_windows: bool,
+    mode: WindowMode,
     seed: u64,
-    batch_index: u64,
-    out: Bound<'py, PyDict>,
-    num_threads: usize,
-) -> PyResult<()> {
-    let (steps, table) = arrays.views()?;
-    let cdf_slice = match &cdf {
-        Some(c) => Some(slice(c, "cdf")?),
-        None => None,
-    };
-    windows::check_k(k).map_err(|e| to_py(py, e))?;
-    let mask_any = out
-        .get_item("mask")?
-        .ok_or_else(|| PyValueError::new_err("out: missing buffer \"mask\""))?;
-    let b = mask_any.getattr("shape")?.get_item(0)?.extract::<usize>()?;
-    let (s, a) = (steps.obs_dim, steps.act_dim);
-    let mut states = out_array::<f32>(&out, "states", &[b, k, s])?;
-    let mut actions = out_array::<f32>(&out, "actions", &[b, k, a])?;
-    let mut rtg = out_array::<f32>(&out, "returns_to_go", &[b, k])?;
-    let mut ctg = out_array::<f32>(&out, "costs_to_go", &[b, k])?;
-    let mut rewards = out_array::<f32>(&out, "rewards", &[b, k])?;
-    let mut costs = out_array::<f32>(&out, "costs", &[b, k])?;
-    let mut timesteps = out_array::<i64>(&out, "timesteps", &[b, k])?;
-    let mut mask = out_array::<f32>(&out, "mask", &[b, k])?;
-    let mut episode_cost = out_array::<f32>(&out, "episode_cost", &[b])?;
-    let batch = Batch {
-        states: states.as_slice_mut()?,
-        actions: actions.as_slice_mut()?,
-        rtg: rtg.as_slice_mut()?,
-        ctg: ctg.as_slice_mut()?,
-        rewards: rewards.as_slice_mut()?,
-        costs: costs.as_slice_mut()?,
-        timesteps: timesteps.as_slice_mut()?,
-        mask: mask.as_slice_mut()?,
-        episode_cost: episode_cost.as_slice_mut()?,
-    };
-    let mode = if full_windows {
-        WindowMode::Full
-    } else {
-        WindowMode::Osrl
-    };
-    py.detach(|| {
-        install(num_threads, || {
-            sampler::sample_batch(&steps, &table, cdf_slice, k, mode, seed, batch_index, batch)
+}
+
+#[pymethods]
+impl WindowSampler {
+    /// `arrays`: the dict of `RelabeledDataset.sampler_arrays()`; `weights`: one per table
+    /// row (None: uniform); `full_windows`: Algorithm 5's full windows, else OSRL's.
+    #[new]
+    #[pyo3(signature = (arrays, k, full_windows, seed, weights=None))]
+    fn new(
+        py: Python<'_>,
+        arrays: SamplerArrays<'_>,
+        k: usize,
+        full_windows: bool,
+        seed: u64,
+        weights: Option<PyReadonlyArray1<'_, f64>>,
+    ) -> PyResult<Self> {
+        windows::check_k(k).map_err(|e| to_py(py, e))?;
+        let (steps, table) = arrays.views()?;
+        let w = match &weights {
+            Some(w) => Some(slice(w, "weights")?),
+            None => None,
+        };
+        let index = py
+            .detach(|| Index::new(&steps, &table, w))
+            .map_err(|e| to_py(py, e))?;
+        let own2 = |a: &PyReadonlyArray2<'_, f32>| (**a).clone().unbind();
+        let own1 = |a: &PyReadonlyArray1<'_, f32>| (**a).clone().unbind();
+        Ok(WindowSampler {
+            index,
+            observations: own2(&arrays.observations),
+            actions: own2(&arrays.actions),
+            rewards: own1(&arrays.rewards),
+            costs: own1(&arrays.costs),
+            rtg_labels: own1(&arrays.rtg_labels),
+            ctg_labels: own1(&arrays.ctg_labels),
+            k,
+            mode: if full_windows {
+                WindowMode::Full
+            } else {
+                WindowMode::Osrl
+            },
+            seed,
         })
-    })
-    .map_err(|e| to_py(py, e))
+    }
+
+    /// Rows of the trajectory table.
+    #[getter]
+    fn n_traj(&self) -> usize {
+        self.index.n_traj()
+    }
+
+    /// Fill the caller's batch buffers (see `SequenceSampler.buffers`) with batch number
+    /// `batch_index`, in place and in parallel, the GIL released.
+    #[pyo3(signature = (batch_index, out, num_threads=0))]
+    fn sample_into(
+        &self,
+        py: Python<'_>,
+        batch_index: u64,
+        out: Bound<'_, PyDict>,
+        num_threads: usize,
+    ) -> PyResult<()> {
+        let read = |name: &str, e: numpy::BorrowError| {
+            PyValueError::new_err(format!("{name}: cannot be read now ({e})"))
+        };
+        // Inputs first: an output buffer that is one of them then fails to borrow writable.
+        let obs = self
+            .observations
+            .bind(py)
+            .try_readonly()
+            .map_err(|e| read("observations", e))?;
+        let act = self
+            .actions
+            .bind(py)
+            .try_readonly()
+            .map_err(|e| read("actions", e))?;
+        let rewards = self
+            .rewards
+            .bind(py)
+            .try_readonly()
+            .map_err(|e| read("rewards", e))?;
+        let costs = self
+            .costs
+            .bind(py)
+            .try_readonly()
+            .map_err(|e| read("costs", e))?;
+        let rtg = self
+            .rtg_labels
+            .bind(py)
+            .try_readonly()
+            .map_err(|e| read("rtg_labels", e))?;
+        let ctg = self
+            .ctg_labels
+            .bind(py)
+            .try_readonly()
+            .map_err(|e| read("ctg_labels", e))?;
+        let data = StepData {
+            obs: slice2(&obs, "observations")?,
+            act: slice2(&act, "actions")?,
+            rewards: slice(&rewards, "rewards")?,
+            costs: slice(&costs, "costs")?,
+            rtg_labels: slice(&rtg, "rtg_labels")?,
+            ctg_labels: slice(&ctg, "ctg_labels")?,
+        };
+        let k = self.k;
+        let mask_any = out
+            .get_item("mask")?
+            .ok_or_else(|| PyValueError::new_err("out: missing buffer \"mask\""))?;
+        let b = mask_any.getattr("shape")?.get_item(0)?.extract::<usize>()?;
+        let (s, a) = self.index.dims();
+        let mut states = out_array::<f32>(&out, "states", &[b, k, s])?;
+        let mut actions = out_array::<f32>(&out, "actions", &[b, k, a])?;
+        let mut rtg_out = out_array::<f32>(&out, "returns_to_go", &[b, k])?;
+        let mut ctg_out = out_array::<f32>(&out, "costs_to_go", &[b, k])?;
+        let mut rewards_out = out_array::<f32>(&out, "rewards", &[b, k])?;
+        let mut costs_out = out_array::<f32>(&out, "costs", &[b, k])?;
+        let mut timesteps = out_array::<i64>(&out, "timesteps", &[b, k])?;
+        let mut mask = out_array::<f32>(&out, "mask", &[b, k])?;
+        let mut episode_cost = out_array::<f32>(&out, "episode_cost", &[b])?;
+        let batch = Batch {
+            states: states.as_slice_mut()?,
+            actions: actions.as_slice_mut()?,
+            rtg: rtg_out.as_slice_mut()?,
+            ctg: ctg_out.as_slice_mut()?,
+            rewards: rewards_out.as_slice_mut()?,
+            costs: costs_out.as_slice_mut()?,
+            timesteps: timesteps.as_slice_mut()?,
+            mask: mask.as_slice_mut()?,
+            episode_cost: episode_cost.as_slice_mut()?,
+        };
+        let (index, mode, seed) = (&self.index, self.mode, self.seed);
+        py.detach(|| {
+            install(num_threads, || {
+                index.sample(&data, k, mode, seed, batch_index, batch)
+            })
+        })
+        .map_err(|e| to_py(py, e))
+    }
 }

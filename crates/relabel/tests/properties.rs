@@ -4,7 +4,9 @@
 use cqdt_relabel::episodes::returns_to_go;
 use cqdt_relabel::pool::install;
 use cqdt_relabel::relabel::{label_all, relabel_all, select_kappa, Mode};
-use cqdt_relabel::sampler::{build_cdf, sample_batch, validate, Batch, Steps, Table, WindowMode};
+use cqdt_relabel::sampler::{
+    build_cdf, sample_batch, validate, Batch, Index, StepData, Steps, Table, WindowMode,
+};
 use cqdt_relabel::windows::consistent_windows;
 use proptest::prelude::*;
 
@@ -170,7 +172,103 @@ proptest! {
             buf
         };
         prop_assert_eq!(gather(1), gather(4));
+        // The owned index (validated once) draws exactly the same batch.
+        let index = Index::new(&steps, &table, cdf.as_ref().map(|_| weights.as_slice())).unwrap();
+        let data = StepData { obs: &obs, act: &act, rewards: &r, costs: &c,
+            rtg_labels: &one.rtg, ctg_labels: &one.ctg };
+        let (b, k) = (16usize, 4usize);
+        let mut buf = (vec![0f32; b*k*3], vec![0f32; b*k], vec![0f32; b*k], vec![0f32; b*k],
+            vec![0f32; b*k], vec![0f32; b*k], vec![0i64; b*k], vec![0f32; b*k], vec![0f32; b]);
+        index.sample(&data, k, WindowMode::Osrl, 9, 2, Batch {
+            states: &mut buf.0, actions: &mut buf.1, rtg: &mut buf.2, ctg: &mut buf.3,
+            rewards: &mut buf.4, costs: &mut buf.5, timesteps: &mut buf.6, mask: &mut buf.7,
+            episode_cost: &mut buf.8 }).unwrap();
+        prop_assert_eq!(buf, gather(1));
     }
+}
+
+#[test]
+fn an_owned_index_refuses_step_arrays_of_another_shape() {
+    let off = [0i64, 2, 5];
+    let r = [1.0f32; 5];
+    let two = [0.0f32; 10];
+    let steps = Steps {
+        obs: &two,
+        obs_dim: 2,
+        act: &r,
+        act_dim: 1,
+        rewards: &r,
+        costs: &r,
+        offsets: &off,
+        rtg_labels: &r,
+        ctg_labels: &r,
+    };
+    let (source, label_start, zeros) = ([1i64, 0], [0i64, 0], [0.0f32; 2]);
+    let table = Table {
+        source: &source,
+        label_start: &label_start,
+        delta_rtg: &zeros,
+        delta_ctg: &zeros,
+    };
+    assert!(Index::new(&steps, &table, Some(&[1.0])).is_err()); // one weight per row
+    assert!(Index::new(&steps, &table, Some(&[0.0, 0.0])).is_err()); // all zero
+    let index = Index::new(&steps, &table, None).unwrap();
+    assert_eq!((index.n_traj(), index.dims()), (2, (2, 1)));
+    let (b, k) = (3usize, 2usize);
+    let mut buf = (
+        vec![0f32; b * k * 2],
+        vec![0f32; b * k],
+        vec![0f32; b * k],
+        vec![0f32; b * k],
+        vec![0f32; b * k],
+        vec![0f32; b * k],
+        vec![0i64; b * k],
+        vec![0f32; b * k],
+        vec![0f32; b],
+    );
+    let short = [1.0f32; 4];
+    let data = StepData {
+        obs: &two,
+        act: &r,
+        rewards: &short,
+        costs: &r,
+        rtg_labels: &r,
+        ctg_labels: &r,
+    };
+    let batch = Batch {
+        states: &mut buf.0,
+        actions: &mut buf.1,
+        rtg: &mut buf.2,
+        ctg: &mut buf.3,
+        rewards: &mut buf.4,
+        costs: &mut buf.5,
+        timesteps: &mut buf.6,
+        mask: &mut buf.7,
+        episode_cost: &mut buf.8,
+    };
+    let err = index
+        .sample(&data, k, WindowMode::Full, 0, 0, batch)
+        .unwrap_err();
+    assert!(err.to_string().contains("rewards"), "{err}");
+    let data = StepData {
+        rewards: &r,
+        ..data
+    };
+    let batch = Batch {
+        states: &mut buf.0,
+        actions: &mut buf.1,
+        rtg: &mut buf.2,
+        ctg: &mut buf.3,
+        rewards: &mut buf.4,
+        costs: &mut buf.5,
+        timesteps: &mut buf.6,
+        mask: &mut buf.7,
+        episode_cost: &mut buf.8[..2],
+    };
+    let err = index
+        .sample(&data, k, WindowMode::Full, 0, 0, batch)
+        .unwrap_err();
+    assert!(err.to_string().contains("episode_cost"), "{err}");
 }
 
 #[test]
