@@ -80,6 +80,54 @@ def test_cli_relabel_demo_prints_stats(tmp_path, capsys):
         assert z["source"].shape[0] == stats["trajectories_out"]
 
 
+def test_a_saved_table_loads_back_over_its_dataset(tmp_path):
+    from cqdt.commands.relabel import _demo
+    from cqdt.errors import InvalidDatasetError
+    from cqdt.relabel import relabel_dataset
+    from cqdt.relabeled import TABLE_KEYS, RelabeledDataset
+
+    data, q_r, q_c = _demo(4000, 3)
+    table = relabel_dataset(data, q_r, q_c, seed=1)
+    table.save(tmp_path / "t.npz")
+    back = RelabeledDataset.load(tmp_path / "t.npz", data)
+    for key in (*TABLE_KEYS, "observations", "actions", "rewards", "costs"):
+        np.testing.assert_array_equal(getattr(back, key), getattr(table, key))
+    assert back.stats == json.loads(json.dumps(table.stats, default=str))
+    short = {k: v[:200] for k, v in data.items()}
+    with pytest.raises(InvalidDatasetError, match="covers 4000 steps"):
+        RelabeledDataset.load(tmp_path / "t.npz", short)
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(InvalidDatasetError, match="not a readable relabeled table"):
+        RelabeledDataset.load(tmp_path / "bad.npz", data)
+
+
+def test_cli_relabel_uses_the_tasks_augmentation_settings(tmp_path, capsys):
+    # `cqdt relabel` and `cqdt train` share one relabel step: with --pf osrl both use the
+    # task's own OSRL settings (DroneRun's differ from OSRL's defaults), the task taken
+    # from the file's `cqdt_task` attribute when --task is not given.
+    from cqdt.data.dsrl import load_dsrl, save_dsrl, shipped_dataset
+    from cqdt.data.tasks import get_task
+    from cqdt.pipeline import pf_options
+    from cqdt.relabel import OSRL_PF_DEFAULTS, relabel_dataset
+    from cqdt.relabeled import RelabeledDataset
+
+    own = pf_options(get_task("DroneRun"), "osrl")
+    assert own != {k: OSRL_PF_DEFAULTS[k] for k in own}
+    data = load_dsrl(shipped_dataset())
+    path = save_dsrl(tmp_path / "d.hdf5", data, attrs={"cqdt_task": "DroneRun"})
+    for extra in ([], ["--task", "DroneRun"]):
+        out = tmp_path / f"t{len(extra)}.npz"
+        args = ["relabel", "--dataset", str(path), "--pf", "osrl", "--out", str(out), *extra]
+        assert main(args) == 0
+        capsys.readouterr()
+        want = relabel_dataset(data, mode="none", pf_method="osrl", pf_options=own)
+        got = RelabeledDataset.load(out, data)
+        np.testing.assert_array_equal(got.source, want.source)
+        np.testing.assert_array_equal(got.delta_rtg, want.delta_rtg)
+    defaults = relabel_dataset(data, mode="none", pf_method="osrl")
+    assert defaults.n_traj != want.n_traj or not np.array_equal(defaults.delta_rtg, want.delta_rtg)
+
+
 def test_cli_reports_cqdt_errors_without_traceback(tmp_path):
     bad = tmp_path / "q.npz"
     np.savez(bad, nothing=np.zeros(3))

@@ -265,6 +265,38 @@ def pf_options(task: TaskSpec, method: str) -> dict[str, float] | None:
     }
 
 
+def relabel_for_task(
+    task: TaskSpec | None,
+    dataset: dict[str, np.ndarray],
+    q_r: np.ndarray | None,
+    q_c: np.ndarray | None,
+    *,
+    mode: Mode,
+    method: PFMethod,
+    seed: int,
+    keep_unchanged: bool = True,
+    pf_samples: int | None = None,
+    tail: Literal["error", "drop"] = "error",
+) -> Any:
+    """The one relabeling step of `cqdt train` and `cqdt relabel`: `relabel_dataset` with
+    the task's own OSRL augmentation settings (`pf_options`; OSRL's defaults without a
+    task)."""
+    from cqdt.relabel import relabel_dataset
+
+    return relabel_dataset(
+        dataset,
+        q_r,
+        q_c,
+        mode=mode,
+        pf_method=method,
+        pf_samples=pf_samples,
+        pf_options=None if task is None else pf_options(task, method),
+        keep_unchanged=keep_unchanged,
+        seed=seed,
+        tail=tail,
+    )
+
+
 def prepare(
     cfg: TrainConfig, out: Path, *, quiet: bool = False, expect_hash: str | None = None
 ) -> TrainingData:
@@ -274,7 +306,6 @@ def prepare(
     any critic training.
     """
     from cqdt.data.trajectories import Trajectories
-    from cqdt.relabel import relabel_dataset
 
     if cfg.algo not in RELABEL_MODE:
         raise ConfigError(f"unknown algo {cfg.algo!r}; choose from {sorted(RELABEL_MODE)}")
@@ -302,13 +333,13 @@ def prepare(
     critics_dir = None
     if mode != "none":
         q_r, q_c, critics_dir = critic_values(cfg, task, dataset, out, quiet)
-    relabeled = relabel_dataset(
+    relabeled = relabel_for_task(
+        task,
         dataset,
         q_r,
         q_c,
         mode=mode,
-        pf_method=method,
-        pf_options=pf_options(task, method),
+        method=method,
         keep_unchanged=cfg.keep_unchanged,
         seed=cfg.seed,
     )

@@ -2,12 +2,31 @@
 
 from __future__ import annotations
 
+import json
+import os
+import zipfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from cqdt.errors import InvalidDatasetError
+
 KIND_ORIGINAL, KIND_RELABELED, KIND_AUGMENTED = 0, 1, 2
+
+#: The arrays of the trajectory table, what `save` writes (the step arrays are the dataset's).
+TABLE_KEYS = (
+    "offsets",
+    "rtg_labels",
+    "ctg_labels",
+    "source",
+    "label_start",
+    "delta_rtg",
+    "delta_ctg",
+    "kind",
+    "kappa_index",
+)
 
 
 @dataclass(frozen=True)
@@ -86,3 +105,40 @@ class RelabeledDataset:
             "delta_rtg": self.delta_rtg,
             "delta_ctg": self.delta_ctg,
         }
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the trajectory table and stats (not the step arrays, which are the
+        dataset's) to a compressed .npz, atomically."""
+        from cqdt.io import atomic_path
+
+        arrays = {key: getattr(self, key) for key in TABLE_KEYS}
+        stats = np.frombuffer(json.dumps(self.stats, default=str).encode(), np.uint8)
+        with atomic_path(os.fspath(path)) as tmp, open(tmp, "wb") as fh:
+            np.savez_compressed(fh, stats_json=stats, **arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], dataset: Mapping[str, Any]) -> RelabeledDataset:
+        """A table written by `save`, over the step arrays of `dataset` (the one it was
+        built from); the table is checked against them as the sampler would."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                missing = [k for k in TABLE_KEYS if k not in z]
+                if missing:
+                    raise InvalidDatasetError(f"{path}: not a relabeled table (no {missing})")
+                table = {k: z[k] for k in TABLE_KEYS}
+                stats = json.loads(bytes(z["stats_json"])) if "stats_json" in z else {}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+            raise InvalidDatasetError(f"{path}: not a readable relabeled table ({err})") from None
+        steps = {
+            k: np.ascontiguousarray(dataset[k], np.float32)
+            for k in ("observations", "actions", "rewards", "costs")
+        }
+        n = int(table["offsets"][-1]) if table["offsets"].size else 0
+        if any(v.shape[0] < n for v in steps.values()):
+            raise InvalidDatasetError(f"{path}: its table covers {n} steps, the dataset fewer")
+        steps = {k: v[:n] for k, v in steps.items()}  # a dropped tail stays dropped
+        out = cls(**steps, **table, stats=stats)
+        from cqdt import _relabel
+
+        _relabel.WindowSampler(out.sampler_arrays(), 1, True, 0)  # validates the table
+        return out

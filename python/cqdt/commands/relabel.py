@@ -3,7 +3,9 @@
 Critic values come from a CPQ run directory (evaluated with `CriticBank`) or an `.npz` file
 holding `q_r` and `q_c` [m, N]; without critics the data are only split and augmented
 (plain CDT). `--demo STEPS` uses a synthetic DSRL-shaped dataset with noisy oracle critics,
-so the command works on a fresh checkout.
+so the command works on a fresh checkout. The relabeling is the pipeline's own step
+(`relabel_for_task`), so OSRL's augmentation uses the task's settings as `cqdt train` does;
+the task is `--task`, else the one a `cqdt collect` file names.
 """
 
 from __future__ import annotations
@@ -50,7 +52,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="error",
         help="steps after the last terminal/timeout flag",
     )
-    parser.add_argument("--out", type=Path, help="write the trajectory table here (.npz)")
+    parser.add_argument(
+        "--task",
+        default=None,
+        help="task whose settings apply (OSRL augmentation); default: the file's own",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="write the trajectory table here (.npz; RelabeledDataset.load reads it back)",
+    )
 
 
 def _demo(steps: int, seed: int) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
@@ -93,12 +104,26 @@ def _critics(path: Path, data: dict[str, np.ndarray], units: str) -> tuple[Any, 
     return CriticBank.load(path).evaluate(data, units=units)
 
 
+def _task(args: argparse.Namespace) -> Any:
+    """The task whose settings apply: `--task`, else the one the dataset file names."""
+    from cqdt.data.tasks import get_task
+
+    if args.task is not None:
+        return get_task(args.task)
+    if args.dataset is None:
+        return None
+    from cqdt.data.dsrl import read_attrs
+
+    named = read_attrs(args.dataset).get("cqdt_task")
+    return get_task(str(named)) if named else None
+
+
 def main(args: argparse.Namespace) -> int:
-    import cqdt
-    from cqdt.io import atomic_path
+    from cqdt.pipeline import relabel_for_task
 
     q_r: Any = None
     q_c: Any = None
+    task = _task(args)
     if args.demo is not None:
         data, q_r, q_c = _demo(args.demo, args.seed)
     else:
@@ -108,29 +133,18 @@ def main(args: argparse.Namespace) -> int:
     if args.critics is not None:
         q_r, q_c = _critics(args.critics, data, args.units)
     mode = args.mode if q_r is not None else "none"
-    out = cqdt.relabel_dataset(
+    out = relabel_for_task(
+        task,
         data,
         q_r,
         q_c,
         mode=mode,
-        pf_method=args.pf,
+        method=args.pf,
         pf_samples=args.pf_samples,
         seed=args.seed,
         tail=args.tail,
     )
     print(json.dumps(out.stats, indent=2))
     if args.out is not None:
-        with atomic_path(args.out) as tmp, open(tmp, "wb") as fh:
-            np.savez_compressed(
-                fh,
-                offsets=out.offsets,
-                rtg_labels=out.rtg_labels,
-                ctg_labels=out.ctg_labels,
-                source=out.source,
-                label_start=out.label_start,
-                delta_rtg=out.delta_rtg,
-                delta_ctg=out.delta_ctg,
-                kind=out.kind,
-                kappa_index=out.kappa_index,
-            )
+        out.save(args.out)
     return 0
