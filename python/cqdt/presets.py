@@ -138,6 +138,37 @@ class TrainConfig:
     )
 
 
+#: The TrainConfig fields that are the CDT network's own arguments (Table 5's model part).
+MODEL_FIELDS = (
+    "seq_len",
+    "embedding_dim",
+    "num_layers",
+    "num_heads",
+    "attention_dropout",
+    "residual_dropout",
+    "embedding_dropout",
+    "action_head_layers",
+    "reward_scale",
+    "cost_scale",
+    "cost_transform",
+    "cost_offset",
+)
+
+
+def model_kwargs(
+    cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int
+) -> dict[str, object]:
+    """The keyword arguments of `CDT(**kwargs)` for a run of `cfg` on a task with these
+    dimensions; a checkpoint stores exactly this dict, so a policy loads without the config."""
+    return {
+        "state_dim": state_dim,
+        "action_dim": action_dim,
+        "episode_len": episode_len,
+        **{name: getattr(cfg, name) for name in MODEL_FIELDS},
+        "condition_on_cost": cfg.algo not in COST_BLIND,
+    }
+
+
 #: Trained by `cqdt.algos`, not by the CDT trainer: Table 1's baselines (one policy per κ)
 #: and CQL (QDT's critic, one policy).
 BASELINES = ("bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq", "cql")

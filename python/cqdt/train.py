@@ -29,7 +29,7 @@ from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
-from cqdt.presets import BASELINES, COST_BLIND, TrainConfig
+from cqdt.presets import BASELINES, TrainConfig, model_kwargs
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
 
@@ -140,27 +140,6 @@ def _check_same_config(cfg: TrainConfig, out: Path) -> None:
             f"{out} holds a run with a different config (fields {diff}); "
             "use another --out or the same options to resume"
         )
-
-
-def _model_kwargs(model: CDT, cfg: TrainConfig) -> dict[str, Any]:
-    return {
-        "state_dim": model.state_dim,
-        "action_dim": model.action_dim,
-        "seq_len": cfg.seq_len,
-        "episode_len": model.episode_len,
-        "embedding_dim": cfg.embedding_dim,
-        "num_layers": cfg.num_layers,
-        "num_heads": cfg.num_heads,
-        "attention_dropout": cfg.attention_dropout,
-        "residual_dropout": cfg.residual_dropout,
-        "embedding_dropout": cfg.embedding_dropout,
-        "action_head_layers": cfg.action_head_layers,
-        "reward_scale": cfg.reward_scale,
-        "cost_scale": cfg.cost_scale,
-        "cost_transform": cfg.cost_transform,
-        "cost_offset": cfg.cost_offset,
-        "condition_on_cost": cfg.algo not in COST_BLIND,
-    }
 
 
 def evaluation_targets(cfg: TrainConfig, task: TaskSpec) -> list[tuple[float, float]]:
@@ -294,7 +273,8 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
     sampler = make_sampler(data, cfg, cfg.seed)
     if ckpt.exists():
         sampler.load_state_dict(payload["extra"]["sampler"])
-    meta = {"model_kwargs": _model_kwargs(model, cfg), "task": data.task.name}
+    kwargs = model_kwargs(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)
+    meta = {"model_kwargs": kwargs, "task": data.task.name}
     bar = tqdm(
         total=cfg.update_steps,
         initial=trainer.step_count,

@@ -20,7 +20,7 @@ from torch import Tensor
 
 from cqdt.errors import NonFiniteError
 from cqdt.models.cdt import CDT, gaussian_terms
-from cqdt.presets import COST_BLIND, TrainConfig
+from cqdt.presets import TrainConfig, model_kwargs
 from cqdt.runtime import cpu_supports_bf16
 
 BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", "mask", "costs")
@@ -28,24 +28,7 @@ BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", 
 
 def build_model(cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int) -> CDT:
     """The CDT network for `cfg` (seed torch first for a reproducible init)."""
-    return CDT(
-        state_dim,
-        action_dim,
-        seq_len=cfg.seq_len,
-        episode_len=episode_len,
-        embedding_dim=cfg.embedding_dim,
-        num_layers=cfg.num_layers,
-        num_heads=cfg.num_heads,
-        attention_dropout=cfg.attention_dropout,
-        residual_dropout=cfg.residual_dropout,
-        embedding_dropout=cfg.embedding_dropout,
-        action_head_layers=cfg.action_head_layers,
-        reward_scale=cfg.reward_scale,
-        cost_scale=cfg.cost_scale,
-        cost_transform=cfg.cost_transform,
-        cost_offset=cfg.cost_offset,
-        condition_on_cost=cfg.algo not in COST_BLIND,
-    )
+    return CDT(**model_kwargs(cfg, state_dim, action_dim, episode_len))  # type: ignore[arg-type]
 
 
 def batch_to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, Tensor]:
