@@ -10,7 +10,7 @@ tiny model for the stitching CMDP. Every result records the preset it came from.
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Any, Literal
 
 from cqdt.config import field
 from cqdt.errors import ConfigError
@@ -157,7 +157,7 @@ MODEL_FIELDS = (
 
 def model_kwargs(
     cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int
-) -> dict[str, object]:
+) -> dict[str, Any]:
     """The keyword arguments of `CDT(**kwargs)` for a run of `cfg` on a task with these
     dimensions; a checkpoint stores exactly this dict, so a policy loads without the config."""
     return {

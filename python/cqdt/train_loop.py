@@ -28,7 +28,7 @@ BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", 
 
 def build_model(cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int) -> CDT:
     """The CDT network for `cfg` (seed torch first for a reproducible init)."""
-    return CDT(**model_kwargs(cfg, state_dim, action_dim, episode_len))  # type: ignore[arg-type]
+    return CDT(**model_kwargs(cfg, state_dim, action_dim, episode_len))
 
 
 def batch_to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, Tensor]:
