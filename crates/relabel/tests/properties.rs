@@ -163,12 +163,11 @@ proptest! {
         let cdf = build_cdf(&weights).ok();
         let gather = |threads: usize| {
             let (b, k) = (16usize, 4usize);
-            let mut buf = (vec![0f32; b*k*3], vec![0f32; b*k], vec![0f32; b*k], vec![0f32; b*k],
-                vec![0f32; b*k], vec![0f32; b*k], vec![0i64; b*k], vec![0f32; b*k], vec![0f32; b]);
-            install(threads, || sample_batch(&steps, &table, cdf.as_deref(), k, WindowMode::Osrl, 9, 2, Batch {
-                states: &mut buf.0, actions: &mut buf.1, rtg: &mut buf.2, ctg: &mut buf.3,
-                rewards: &mut buf.4, costs: &mut buf.5, timesteps: &mut buf.6, mask: &mut buf.7,
-                episode_cost: &mut buf.8 }).unwrap());
+            let mut buf = Buffers::new(b, k, 3, 1);
+            install(threads, || {
+                sample_batch(&steps, &table, cdf.as_deref(), k, WindowMode::Osrl, 9, 2, buf.batch())
+            })
+            .unwrap();
             buf
         };
         prop_assert_eq!(gather(1), gather(4));
@@ -177,12 +176,8 @@ proptest! {
         let data = StepData { obs: &obs, act: &act, rewards: &r, costs: &c,
             rtg_labels: &one.rtg, ctg_labels: &one.ctg };
         let (b, k) = (16usize, 4usize);
-        let mut buf = (vec![0f32; b*k*3], vec![0f32; b*k], vec![0f32; b*k], vec![0f32; b*k],
-            vec![0f32; b*k], vec![0f32; b*k], vec![0i64; b*k], vec![0f32; b*k], vec![0f32; b]);
-        index.sample(&data, k, WindowMode::Osrl, 9, 2, Batch {
-            states: &mut buf.0, actions: &mut buf.1, rtg: &mut buf.2, ctg: &mut buf.3,
-            rewards: &mut buf.4, costs: &mut buf.5, timesteps: &mut buf.6, mask: &mut buf.7,
-            episode_cost: &mut buf.8 }).unwrap();
+        let mut buf = Buffers::new(b, k, 3, 1);
+        index.sample(&data, k, WindowMode::Osrl, 9, 2, buf.batch()).unwrap();
         prop_assert_eq!(buf, gather(1));
     }
 }
@@ -215,17 +210,7 @@ fn an_owned_index_refuses_step_arrays_of_another_shape() {
     let index = Index::new(&steps, &table, None).unwrap();
     assert_eq!((index.n_traj(), index.dims()), (2, (2, 1)));
     let (b, k) = (3usize, 2usize);
-    let mut buf = (
-        vec![0f32; b * k * 2],
-        vec![0f32; b * k],
-        vec![0f32; b * k],
-        vec![0f32; b * k],
-        vec![0f32; b * k],
-        vec![0f32; b * k],
-        vec![0i64; b * k],
-        vec![0f32; b * k],
-        vec![0f32; b],
-    );
+    let mut buf = Buffers::new(b, k, 2, 1);
     let short = [1.0f32; 4];
     let data = StepData {
         obs: &two,
@@ -235,36 +220,16 @@ fn an_owned_index_refuses_step_arrays_of_another_shape() {
         rtg_labels: &r,
         ctg_labels: &r,
     };
-    let batch = Batch {
-        states: &mut buf.0,
-        actions: &mut buf.1,
-        rtg: &mut buf.2,
-        ctg: &mut buf.3,
-        rewards: &mut buf.4,
-        costs: &mut buf.5,
-        timesteps: &mut buf.6,
-        mask: &mut buf.7,
-        episode_cost: &mut buf.8,
-    };
     let err = index
-        .sample(&data, k, WindowMode::Full, 0, 0, batch)
+        .sample(&data, k, WindowMode::Full, 0, 0, buf.batch())
         .unwrap_err();
     assert!(err.to_string().contains("rewards"), "{err}");
     let data = StepData {
         rewards: &r,
         ..data
     };
-    let batch = Batch {
-        states: &mut buf.0,
-        actions: &mut buf.1,
-        rtg: &mut buf.2,
-        ctg: &mut buf.3,
-        rewards: &mut buf.4,
-        costs: &mut buf.5,
-        timesteps: &mut buf.6,
-        mask: &mut buf.7,
-        episode_cost: &mut buf.8[..2],
-    };
+    let mut batch = buf.batch();
+    batch.episode_cost = &mut batch.episode_cost[..2];
     let err = index
         .sample(&data, k, WindowMode::Full, 0, 0, batch)
         .unwrap_err();
@@ -309,4 +274,47 @@ fn zero_weight_trajectories_are_never_drawn() {
     assert!(build_cdf(&[0.0, 0.0]).is_err());
     assert!(build_cdf(&[1.0, -1.0]).is_err());
     assert!(build_cdf(&[f64::NAN]).is_err());
+}
+
+/// Batch buffers of B windows of K steps (observation dim s, action dim a).
+struct Buffers {
+    f: [Vec<f32>; 8],
+    timesteps: Vec<i64>,
+}
+
+impl Buffers {
+    fn new(b: usize, k: usize, s: usize, a: usize) -> Self {
+        let w = b * k;
+        Buffers {
+            f: [w * s, w * a, w, w, w, w, w, b].map(|n| vec![0f32; n]),
+            timesteps: vec![0i64; w],
+        }
+    }
+
+    fn batch(&mut self) -> Batch<'_> {
+        let [states, actions, rtg, ctg, rewards, costs, mask, episode_cost] = &mut self.f;
+        Batch {
+            states,
+            actions,
+            rtg,
+            ctg,
+            rewards,
+            costs,
+            timesteps: &mut self.timesteps,
+            mask,
+            episode_cost,
+        }
+    }
+}
+
+impl PartialEq for Buffers {
+    fn eq(&self, other: &Self) -> bool {
+        self.f == other.f && self.timesteps == other.timesteps
+    }
+}
+
+impl std::fmt::Debug for Buffers {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Buffers(mask {:?})", self.f[6])
+    }
 }
