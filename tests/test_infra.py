@@ -257,3 +257,18 @@ def test_training_kernels_reject_bad_shapes():
         _kernels.layer_norm_backward(
             x[:5], x, 5, ones, stats, stats.copy(), probs, ones.copy(), ones.copy()
         )
+
+
+def test_a_closed_stdout_pipe_ends_quietly():
+    # `cqdt ... | head`: the reader goes away; exit like a Unix tool (SIGPIPE's 141), with no
+    # traceback and no "Broken pipe" message.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cqdt.cli", "relabel", "--demo", "200000"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141
+    assert "Traceback" not in err and "Broken pipe" not in err, err

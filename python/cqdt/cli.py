@@ -56,6 +56,18 @@ def _top_parser() -> argparse.ArgumentParser:
     )
 
 
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's final flush of a closed pipe does
+    not print a second error."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # no real stdout (a test's capture): nothing to flush
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `cqdt` console script."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -102,6 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 130
+    except BrokenPipeError:  # `cqdt ... | head`: the reader stopped; end as Unix tools do
+        _silence_stdout()
+        return 128 + 13  # SIGPIPE's exit status, with no message
     except OSError as err:  # unwritable folder, full disk, missing file: the OS's own words
         where = f": {err.filename}" if err.filename else ""
         print(f"cqdt {name}: error: {err.strerror or err}{where}", file=sys.stderr)
