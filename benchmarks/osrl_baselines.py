@@ -48,8 +48,18 @@ OBS_DIM, ACT_DIM, T, KAPPA = 8, 2, 300, 10.0
 HIDDEN = [256, 256]
 
 
-def load_osrl(root: Path) -> dict[str, types.ModuleType]:
-    """OSRL's net and algorithm modules, loaded by file path under their package names."""
+BASELINE_MODULES = (
+    "common.net",
+    "algorithms.bc",
+    "algorithms.bcql",
+    "algorithms.bearl",
+    "algorithms.coptidice",
+)
+
+
+def load_osrl(root: Path, names: tuple[str, ...] = BASELINE_MODULES) -> dict[str, types.ModuleType]:
+    """OSRL modules (`names` under `osrl.`), loaded by file path under their package names
+    so that OSRL's package `__init__` files (and what they import) are skipped."""
     if "fsrl.utils" not in sys.modules:
         try:
             import fsrl.utils  # noqa: F401
@@ -70,14 +80,11 @@ def load_osrl(root: Path) -> dict[str, types.ModuleType]:
             mod.__path__ = [str(root / pkg.replace(".", "/"))]
             sys.modules[pkg] = mod
     out = {}
-    for name in (
-        "common.net",
-        "algorithms.bc",
-        "algorithms.bcql",
-        "algorithms.bearl",
-        "algorithms.coptidice",
-    ):
+    for name in names:
         full = f"osrl.{name}"
+        if full in sys.modules:
+            out[name.split(".")[-1]] = sys.modules[full]
+            continue
         spec = importlib.util.spec_from_file_location(
             full, root / f"osrl/{name.replace('.', '/')}.py"
         )
