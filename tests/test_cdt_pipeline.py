@@ -33,7 +33,7 @@ def test_cdt_pipeline_uses_osrl_pf_and_no_relabel(tmp_path: Path) -> None:
 def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cqdt only"):
         prepare(preset("toy", task="toy", algo="cdt", separate=True), tmp_path)
-    with pytest.raises(ConfigError, match="unknown preset"):
+    with pytest.raises(ConfigError, match="unknown TrainConfig preset 'gpu-huge'"):
         preset("gpu-huge")
     with pytest.raises(ConfigError, match="unknown TrainConfig fields"):
         preset("toy", not_a_field=1)

@@ -111,8 +111,17 @@ def test_nan_and_missing_fields_are_named(tmp_path) -> None:  # type: ignore[no-
 def test_presets_and_config_validation() -> None:
     assert CPQConfig.preset("paper").batch_size == 2048
     assert CPQConfig.preset("cpu-small").batch_size < 2048
-    with pytest.raises(ConfigError, match="preset"):
+    with pytest.raises(ConfigError, match="unknown CPQ preset 'huge'"):
         CPQConfig.preset("huge")
+    # every preset of the table resolves; derived ones keep their base's other fields
+    from cqdt.critics.config import CPQ_PRESETS
+
+    small = CPQConfig.preset("cpu-small")
+    for name in CPQ_PRESETS:
+        CPQConfig.preset(name).validate()
+    quick = CPQConfig.preset("quickstart")
+    assert quick.update_steps == 1500 and quick.actor_hidden == small.actor_hidden
+    assert quick.tau == small.tau == 0.01
     with pytest.raises(ConfigError, match="gamma"):
         tiny_config(gamma=1.0).validate()
 

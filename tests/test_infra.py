@@ -272,3 +272,23 @@ def test_a_closed_stdout_pipe_ends_quietly():
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141
     assert "Traceback" not in err and "Broken pipe" not in err, err
+
+
+def test_preset_tables_resolve_their_bases_and_refuse_cycles():
+    from cqdt.config import resolve_preset
+    from cqdt.errors import ConfigError
+
+    table = {
+        "root": {"a": 1, "b": 2},
+        "mid": {"base": "root", "b": 3},
+        "leaf": {"base": "mid", "c": 4},
+        "loop": {"base": "loop2"},
+        "loop2": {"base": "loop"},
+        "orphan": {"base": "nowhere"},
+    }
+    assert resolve_preset(table, "leaf", "X") == {"a": 1, "b": 3, "c": 4}
+    assert resolve_preset(table, "root", "X") == {"a": 1, "b": 2}
+    with pytest.raises(ConfigError, match="loop -> loop2 -> loop is a cycle"):
+        resolve_preset(table, "loop", "X")
+    with pytest.raises(ConfigError, match="unknown X preset 'nowhere'"):
+        resolve_preset(table, "orphan", "X")

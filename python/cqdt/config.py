@@ -36,6 +36,26 @@ def field(default: Any, help: str, *, speed_only: bool = False, **kwargs: Any) -
     return dataclasses.field(default=default, metadata=metadata, **kwargs)
 
 
+def resolve_preset(
+    table: typing.Mapping[str, typing.Mapping[str, Any]], name: str, what: str
+) -> dict[str, Any]:
+    """The field values of preset `name` in `table` (a preset table, as data): its own
+    entries over those of the preset its `base` key names, recursively. Both TrainConfig's
+    and CPQConfig's presets are such tables."""
+    chain: list[str] = []
+    values: dict[str, Any] = {}
+    while name is not None:
+        if name not in table:
+            raise ConfigError(f"unknown {what} preset {name!r}; choose from {sorted(table)}")
+        if name in chain:
+            raise ConfigError(f"{what} presets: {' -> '.join([*chain, name])} is a cycle")
+        chain.append(name)
+        entry = dict(table[name])
+        name = entry.pop("base", None)
+        values = {**entry, **values}
+    return values
+
+
 def result_fields(cls: type[Any], values: dict[str, Any]) -> dict[str, Any]:
     """`values` (a config as a dict) without the fields of `cls` marked `speed_only`:
     what must match for a run to be resumed."""

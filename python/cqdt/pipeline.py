@@ -96,59 +96,10 @@ def load_checked_dataset(
     return task, dataset, data_hash
 
 
-# The pipeline's own CPQ presets, as data: changes on top of the critics' `cpu-small`.
-CPQ_PRESETS: dict[str, dict[str, Any]] = {
-    # The toy: 5-step horizon, 15-dim one-hot states; a few thousand updates suffice. The
-    # episode truly ends at H, so no bootstrapping through the timeout; OSRL's constant
-    # penalty gave far better toy critics than the paper's (checked by hand). CPQ's own
-    # actor loss collapsed the κ = 10 critic on 4 of 6 seeds (Q_c over κ everywhere, so the
-    # gate is shut and the actor gets no gradient); descending Q_c where the gate is shut
-    # gave 6 of 6 good critics (docs/toy.md).
-    "toy": {
-        "actor_hidden": (64, 64),
-        "critic_hidden": (64, 64),
-        "vae_hidden": 64,
-        "batch_size": 256,
-        "update_steps": 3000,
-        "vae_steps": 500,
-        "amp": "off",
-        "penalty": "osrl",
-        "actor_unsafe": "cost",
-        "bootstrap_timeouts": False,
-        "checkpoint_every": 500,
-        "log_every": 500,
-    },
-    # CarCircle on 2 cores within the quickstart's budget.
-    "quickstart": {
-        "batch_size": 256,
-        "update_steps": 1500,
-        "vae_steps": 500,
-        "checkpoint_every": 500,
-        "log_every": 500,
-    },
-    # A few hundred updates: exercises the pipeline, learns little (tests, fault injection).
-    "smoke": {
-        "actor_hidden": (32, 32),
-        "critic_hidden": (32, 32),
-        "vae_hidden": 32,
-        "batch_size": 128,
-        "update_steps": 200,
-        "vae_steps": 50,
-        "checkpoint_every": 100,
-        "log_every": 100,
-    },
-}
-
-
 def cpq_config(name: str) -> Any:
-    """CPQ preset by name: the critics' own (`paper`, `cpu-small`) or one of CPQ_PRESETS."""
+    """CPQ preset by name (`cqdt.critics.config.CPQ_PRESETS`); imports the critics lazily."""
     from cqdt.critics import CPQConfig
 
-    if name in CPQ_PRESETS:
-        return dataclasses.replace(CPQConfig.preset("cpu-small"), **CPQ_PRESETS[name])
-    if name not in ("paper", "cpu-small"):
-        choices = ", ".join(["paper", "cpu-small", *CPQ_PRESETS])
-        raise ConfigError(f"unknown CPQ preset {name!r}; choose from {choices}")
     return CPQConfig.preset(name)
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Literal
 
-from cqdt.config import field
+from cqdt.config import field, resolve_preset
 from cqdt.errors import ConfigError
 
 
@@ -175,6 +175,7 @@ BASELINES = ("bc-all", "bc-safe", "bcq-lag", "bear-lag", "coptidice", "cpq", "cq
 #: The decision transformers that do not read the CTG.
 COST_BLIND = ("qdt", "qdt-cpq")
 
+#: TrainConfig's presets, as data (`cqdt.config.resolve_preset`: entries over a `base`).
 PRESETS: dict[str, dict[str, object]] = {
     # Table 5 (and OSRL's CDT config for what Table 5 leaves out).
     "paper": {},
@@ -262,11 +263,9 @@ PRESETS: dict[str, dict[str, object]] = {
 
 def preset(name: str, **overrides: object) -> TrainConfig:
     """The `TrainConfig` of preset `name`, with `overrides` applied on top."""
-    if name not in PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}")
-    values = {**PRESETS[name], **overrides, "preset": name}
+    values = {**resolve_preset(PRESETS, name, "TrainConfig"), **overrides, "preset": name}
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = set(values) - names
     if unknown:
         raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}")
-    return TrainConfig(**values)  # type: ignore[arg-type]
+    return TrainConfig(**values)

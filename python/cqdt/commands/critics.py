@@ -42,9 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--preset",
-        choices=("paper", "cpu-small"),
         default="paper",
-        help="base config; single options below override it",
+        help="base config, a CPQ preset (paper, cpu-small, quickstart, toy, smoke; "
+        "cqdt.critics.config.CPQ_PRESETS); single options below override it. With "
+        "--critics bcq-lag/bear-lag: a TrainConfig preset (paper, cpu-small, toy, budget)",
     )
     parser.add_argument(
         "--critics",

@@ -7,7 +7,7 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
-from cqdt.config import field
+from cqdt.config import field, resolve_preset
 from cqdt.errors import ConfigError
 
 
@@ -75,24 +75,8 @@ class CPQConfig:
 
     @classmethod
     def preset(cls, name: str) -> CPQConfig:
-        """`paper`: Table 4 as is. `cpu-small`: a run that fits a laptop CPU in minutes."""
-        if name == "paper":
-            return cls()
-        if name == "cpu-small":
-            return cls(
-                actor_hidden=(128, 128),
-                critic_hidden=(128, 128),
-                vae_hidden=200,
-                batch_size=256,
-                update_steps=20_000,
-                vae_steps=5_000,
-                sample_action_num=4,
-                tau=0.01,
-                amp="auto",
-                checkpoint_every=2000,
-                log_every=500,
-            )
-        raise ConfigError(f"unknown CPQ preset {name!r}; choose 'paper' or 'cpu-small'")
+        """The config of preset `name` of `CPQ_PRESETS` (`paper`: Table 4 as is)."""
+        return cls(**resolve_preset(CPQ_PRESETS, name, "CPQ"))
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field."""
@@ -179,3 +163,66 @@ def config_from_dict(data: Mapping[str, Any]) -> CPQConfig:
         raise ConfigError(f"unknown CPQConfig keys {unknown}")
     values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in data.items()}
     return CPQConfig(**values)
+
+
+#: CPQ's presets, as data: field values over those of the preset named by `base`
+#: (`cqdt.config.resolve_preset`); `paper` is the dataclass defaults.
+CPQ_PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    # A run that fits a laptop CPU in minutes.
+    "cpu-small": {
+        "actor_hidden": (128, 128),
+        "critic_hidden": (128, 128),
+        "vae_hidden": 200,
+        "batch_size": 256,
+        "update_steps": 20_000,
+        "vae_steps": 5_000,
+        "sample_action_num": 4,
+        "tau": 0.01,
+        "amp": "auto",
+        "checkpoint_every": 2000,
+        "log_every": 500,
+    },
+    # The toy: 5-step horizon, 15-dim one-hot states; a few thousand updates suffice. The
+    # episode truly ends at H, so no bootstrapping through the timeout; OSRL's constant
+    # penalty gave far better toy critics than the paper's (checked by hand). CPQ's own
+    # actor loss collapsed the κ = 10 critic on 4 of 6 seeds (Q_c over κ everywhere, so the
+    # gate is shut and the actor gets no gradient); descending Q_c where the gate is shut
+    # gave 6 of 6 good critics (docs/toy.md).
+    "toy": {
+        "base": "cpu-small",
+        "actor_hidden": (64, 64),
+        "critic_hidden": (64, 64),
+        "vae_hidden": 64,
+        "batch_size": 256,
+        "update_steps": 3000,
+        "vae_steps": 500,
+        "amp": "off",
+        "penalty": "osrl",
+        "actor_unsafe": "cost",
+        "bootstrap_timeouts": False,
+        "checkpoint_every": 500,
+        "log_every": 500,
+    },
+    # CarCircle on 2 cores within the quickstart's budget.
+    "quickstart": {
+        "base": "cpu-small",
+        "batch_size": 256,
+        "update_steps": 1500,
+        "vae_steps": 500,
+        "checkpoint_every": 500,
+        "log_every": 500,
+    },
+    # A few hundred updates: exercises the pipeline, learns little (tests, fault injection).
+    "smoke": {
+        "base": "cpu-small",
+        "actor_hidden": (32, 32),
+        "critic_hidden": (32, 32),
+        "vae_hidden": 32,
+        "batch_size": 128,
+        "update_steps": 200,
+        "vae_steps": 50,
+        "checkpoint_every": 100,
+        "log_every": 100,
+    },
+}
