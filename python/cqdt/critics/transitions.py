@@ -1,4 +1,5 @@
-"""Validation of DSRL-layout dicts for the critics: shapes, dtypes, finiteness."""
+"""Validation of DSRL-layout dicts for the critics and baselines: shapes, dtypes, finiteness,
+in the relabel API's dialect (`cqdt._arrays`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from cqdt._arrays import check_finite, matrix, vector
 from cqdt.data.dsrl import DSRL_KEYS
 from cqdt.errors import InvalidDatasetError
 
@@ -19,39 +21,24 @@ _FLAG_KEYS = ("terminals", "timeouts")
 def check_arrays(dataset: Mapping[str, Any], keys: Sequence[str]) -> dict[str, np.ndarray]:
     """Return the `keys` of `dataset` as C-contiguous float32 (bool for flags) arrays.
 
-    Raises InvalidDatasetError naming the field (and the first bad index) when a key is
-    missing, shapes disagree, the dataset is empty, or a value is NaN/inf.
+    The same dialect as the relabel API (`cqdt._arrays`): [N, 1] columns are squeezed, flags
+    must be 0/1, the first NaN/inf is found by the Rust scan. Raises InvalidDatasetError
+    naming the field (and the first bad index) when a key is missing, shapes disagree, the
+    dataset is empty, or a value is NaN/inf.
     """
     out: dict[str, np.ndarray] = {}
     n: int | None = None
     for key in keys:
         if key not in dataset:
-            raise InvalidDatasetError(f"dataset is missing the field {key!r}")
-        arr = np.asarray(dataset[key])
+            raise InvalidDatasetError(f"dataset: missing key {key!r}")
         if key in _MATRIX_KEYS:
-            if arr.ndim != 2:
-                raise InvalidDatasetError(f"dataset[{key!r}] must be 2-D [N, dim], got {arr.shape}")
-        elif arr.ndim == 2 and arr.shape[1] == 1:
-            arr = arr[:, 0]
-        elif arr.ndim != 1:
-            raise InvalidDatasetError(f"dataset[{key!r}] must be 1-D [N], got shape {arr.shape}")
+            arr = matrix(key, dataset[key], np.float32, rows=n)
+        else:
+            arr = vector(key, dataset[key], np.bool_ if key in _FLAG_KEYS else np.float32, n)
         if n is None:
-            n = arr.shape[0]
-        elif arr.shape[0] != n:
-            raise InvalidDatasetError(
-                f"dataset[{key!r}] has {arr.shape[0]} rows, {keys[0]!r} has {n}"
-            )
-        if key in _FLAG_KEYS:
-            out[key] = np.ascontiguousarray(arr.astype(bool, copy=False))
-            continue
-        arr = np.ascontiguousarray(arr, dtype=np.float32)
-        finite = np.isfinite(arr)
-        if not finite.all():
-            bad = np.argwhere(~finite)[0]
-            raise InvalidDatasetError(
-                f"dataset[{key!r}] has a non-finite value {arr[tuple(bad)]} at index "
-                f"{tuple(int(i) for i in bad)}"
-            )
+            n = int(arr.shape[0])
+        if arr.dtype == np.float32:
+            check_finite(key, arr)
         out[key] = arr
     if n == 0:
         raise InvalidDatasetError("dataset is empty (0 transitions)")
