@@ -129,6 +129,22 @@ def test_preallocated_buffers_give_the_same_batches():
         b.sample(64, out=bad)
 
 
+def test_buffers_may_leave_out_what_the_loss_does_not_read():
+    _, data = _data(n_traj=40)
+    a = cqdt.SequenceSampler(data, 5, seed=3)
+    b = cqdt.SequenceSampler(data, 5, seed=3)
+    keys = ("states", "actions", "returns_to_go", "costs_to_go", "costs", "timesteps", "mask")
+    lean = b.buffers(40, keys=keys)
+    assert set(lean) == set(keys)
+    want, got = a.sample(40), b.sample(40, out=lean)
+    for key in keys:
+        np.testing.assert_array_equal(got[key], want[key])
+    with pytest.raises(cqdt.InvalidDatasetError, match="always fills"):
+        b.buffers(40, keys=("states",))
+    with pytest.raises(cqdt.InvalidDatasetError, match="unknown keys"):
+        b.buffers(40, keys=(*keys, "next_states"))
+
+
 def test_read_only_and_shared_buffers_are_errors_not_panics():
     # numpy's own borrow check panicked (PanicException) before the sampler's checks ran.
     _, data = _data(n_traj=10)

@@ -8,6 +8,7 @@ resumed run continues the exact sequence (`state_dict` / `load_state_dict`).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from typing import Literal
 
 import numpy as np
@@ -18,6 +19,19 @@ from cqdt.errors import InvalidDatasetError
 from cqdt.relabeled import RelabeledDataset
 
 Weights = Literal["cost_linear", "cost_inverse"] | np.ndarray | None
+#: Every array a batch can hold; the gather skips the optional ones when `out` lacks them.
+BATCH_KEYS = (
+    "states",
+    "actions",
+    "returns_to_go",
+    "costs_to_go",
+    "rewards",
+    "costs",
+    "timesteps",
+    "mask",
+    "episode_cost",
+)
+OPTIONAL_KEYS = ("rewards", "episode_cost")
 
 
 def trajectory_weights(
@@ -55,6 +69,8 @@ class SequenceSampler:
     Keys of each batch: states [B,K,S], actions [B,K,A], returns_to_go and costs_to_go
     [B,K] (raw units), rewards, costs [B,K], timesteps [B,K] int64 (absolute step), mask
     [B,K] float32 (1 valid, 0 pad), episode_cost [B] (the trajectory's initial CTG).
+    `rewards` and `episode_cost` are optional: buffers without them (`buffers(B, keys=...)`)
+    are not gathered, which is what the CDT trainer does.
     """
 
     def __init__(
@@ -89,16 +105,26 @@ class SequenceSampler:
         )
         self.batch_index = 0
 
-    def buffers(self, batch_size: int) -> dict[str, np.ndarray]:
+    def buffers(self, batch_size: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         """Preallocated batch arrays for `sample(..., out=...)`: reusing them skips the
         allocation (and page faults) of every batch. Only safe when the previous batch is
         no longer in use (e.g. it was copied to the GPU or the update finished).
+
+        `keys`: the arrays the caller reads (all of them by default); `rewards` and
+        `episode_cost` may be left out, and are then not gathered at all.
 
         Uninitialised (`np.empty`): the Rust gather writes every element, padding included,
         so a fresh batch costs no zero-fill pass either."""
         b, k = integer("batch_size", batch_size, minimum=1), self.context_len
         f32 = np.float32
-        return {
+        wanted = set(BATCH_KEYS if keys is None else keys)
+        unknown = wanted - set(BATCH_KEYS)
+        if unknown:
+            raise InvalidDatasetError(f"buffers: unknown keys {sorted(unknown)}")
+        missing = set(BATCH_KEYS) - set(OPTIONAL_KEYS) - wanted
+        if missing:
+            raise InvalidDatasetError(f"buffers: the gather always fills {sorted(missing)}")
+        every: dict[str, np.ndarray] = {
             "states": np.empty((b, k, self.data.obs_dim), f32),
             "actions": np.empty((b, k, self.data.act_dim), f32),
             "returns_to_go": np.empty((b, k), f32),
@@ -109,6 +135,7 @@ class SequenceSampler:
             "mask": np.empty((b, k), f32),
             "episode_cost": np.empty(b, f32),
         }
+        return {key: every[key] for key in BATCH_KEYS if key in wanted}
 
     def sample(
         self, batch_size: int, out: dict[str, np.ndarray] | None = None

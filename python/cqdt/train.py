@@ -31,7 +31,7 @@ from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
 from cqdt.presets import BASELINES, TrainConfig, model_kwargs
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
-from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
+from cqdt.train_loop import BATCH_KEYS, CDTTrainer, batch_to_tensors, build_model
 
 log = logging.getLogger(__name__)
 
@@ -284,7 +284,7 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
     )
     # One set of batch buffers for the whole run: each step has finished with its batch (on
     # CPU the tensors alias these arrays) before the next one is gathered into them.
-    buffers = sampler.buffers(cfg.batch_size)
+    buffers = sampler.buffers(cfg.batch_size, keys=BATCH_KEYS)  # only what the loss reads
     with MetricsLogger(out) as metrics:
         while trainer.step_count < cfg.update_steps:
             try:

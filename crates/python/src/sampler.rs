@@ -83,6 +83,18 @@ fn out_array<'py, T: numpy::Element>(
     Ok(arr)
 }
 
+/// `out[key]` like `out_array` when the caller asked for it (an optional buffer).
+fn optional_out<'py, T: numpy::Element>(
+    out: &Bound<'py, PyDict>,
+    key: &str,
+    shape: &[usize],
+) -> PyResult<Option<PyReadwriteArrayDyn<'py, T>>> {
+    match out.contains(key)? {
+        true => out_array(out, key, shape).map(Some),
+        false => Ok(None),
+    }
+}
+
 /// The Rust side of `cqdt.SequenceSampler`: the trajectory table and weights copied and
 /// validated once at construction, and references to the per-step arrays, which each batch
 /// borrows read-only (their lengths re-checked, O(1)) while it fills the caller's buffers.
@@ -211,21 +223,24 @@ impl WindowSampler {
         let mut actions = out_array::<f32>(&out, "actions", &[b, k, a])?;
         let mut rtg_out = out_array::<f32>(&out, "returns_to_go", &[b, k])?;
         let mut ctg_out = out_array::<f32>(&out, "costs_to_go", &[b, k])?;
-        let mut rewards_out = out_array::<f32>(&out, "rewards", &[b, k])?;
+        let mut rewards_out = optional_out::<f32>(&out, "rewards", &[b, k])?;
         let mut costs_out = out_array::<f32>(&out, "costs", &[b, k])?;
         let mut timesteps = out_array::<i64>(&out, "timesteps", &[b, k])?;
         let mut mask = out_array::<f32>(&out, "mask", &[b, k])?;
-        let mut episode_cost = out_array::<f32>(&out, "episode_cost", &[b])?;
+        let mut episode_cost = optional_out::<f32>(&out, "episode_cost", &[b])?;
         let batch = Batch {
             states: states.as_slice_mut()?,
             actions: actions.as_slice_mut()?,
             rtg: rtg_out.as_slice_mut()?,
             ctg: ctg_out.as_slice_mut()?,
-            rewards: rewards_out.as_slice_mut()?,
+            rewards: rewards_out.as_mut().map(|a| a.as_slice_mut()).transpose()?,
             costs: costs_out.as_slice_mut()?,
             timesteps: timesteps.as_slice_mut()?,
             mask: mask.as_slice_mut()?,
-            episode_cost: episode_cost.as_slice_mut()?,
+            episode_cost: episode_cost
+                .as_mut()
+                .map(|a| a.as_slice_mut())
+                .transpose()?,
         };
         let (index, mode, seed) = (&self.index, self.mode, self.seed);
         py.detach(|| {

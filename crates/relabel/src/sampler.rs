@@ -42,17 +42,18 @@ pub enum WindowMode {
     Osrl,
 }
 
-/// Mutable batch buffers, all row-major with B rows.
+/// Mutable batch buffers, all row-major with B rows. `rewards` and `episode_cost` are
+/// optional: a trainer whose loss reads neither (CDT's) does not pay for their copies.
 pub struct Batch<'a> {
     pub states: &'a mut [f32],
     pub actions: &'a mut [f32],
     pub rtg: &'a mut [f32],
     pub ctg: &'a mut [f32],
-    pub rewards: &'a mut [f32],
+    pub rewards: Option<&'a mut [f32]>,
     pub costs: &'a mut [f32],
     pub timesteps: &'a mut [i64],
     pub mask: &'a mut [f32],
-    pub episode_cost: &'a mut [f32],
+    pub episode_cost: Option<&'a mut [f32]>,
 }
 
 /// Windows per parallel task, and how far ahead of the copy the prefetches run.
@@ -65,11 +66,11 @@ struct Window<'a> {
     actions: &'a mut [f32],
     rtg: &'a mut [f32],
     ctg: &'a mut [f32],
-    rewards: &'a mut [f32],
+    rewards: Option<&'a mut [f32]>,
     costs: &'a mut [f32],
     timesteps: &'a mut [i64],
     mask: &'a mut [f32],
-    episode_cost: &'a mut f32,
+    episode_cost: Option<&'a mut f32>,
 }
 
 /// Where one drawn window lives: table row `j`, start step `start` within the trajectory,
@@ -113,8 +114,10 @@ fn fill_window(steps: &Steps<'_>, table: &Table<'_>, span: Span, out: Window<'_>
     out.states[n * s_dim..].fill(0.0);
     out.actions[..n * a_dim].copy_from_slice(&steps.act[g * a_dim..(g + n) * a_dim]);
     out.actions[n * a_dim..].fill(0.0);
-    out.rewards[..n].copy_from_slice(&steps.rewards[g..g + n]);
-    out.rewards[n..].fill(0.0);
+    if let Some(rewards) = out.rewards {
+        rewards[..n].copy_from_slice(&steps.rewards[g..g + n]);
+        rewards[n..].fill(0.0);
+    }
     out.costs[..n].copy_from_slice(&steps.costs[g..g + n]);
     out.costs[n..].fill(0.0);
     let last = lab + start + n - 1;
@@ -133,7 +136,9 @@ fn fill_window(steps: &Steps<'_>, table: &Table<'_>, span: Span, out: Window<'_>
     }
     out.mask[..n].fill(1.0);
     out.mask[n..].fill(0.0);
-    *out.episode_cost = steps.ctg_labels[lab] + dc;
+    if let Some(episode_cost) = out.episode_cost {
+        *episode_cost = steps.ctg_labels[lab] + dc;
+    }
 }
 
 /// Hint the cache lines `fill_window` will read for the window at `span`; a no-op off x86.
@@ -429,33 +434,41 @@ fn gather(
     for (name, len) in [
         ("returns_to_go buffer", out.rtg.len()),
         ("costs_to_go buffer", out.ctg.len()),
-        ("rewards buffer", out.rewards.len()),
         ("costs buffer", out.costs.len()),
     ] {
         check_len(name, bsz * k, len)?;
     }
+    if let Some(r) = &out.rewards {
+        check_len("rewards buffer", bsz * k, r.len())?;
+    }
     check_len("timesteps buffer", bsz * k, out.timesteps.len())?;
-    check_len("episode_cost buffer", bsz, out.episode_cost.len())?;
+    if let Some(e) = &out.episode_cost {
+        check_len("episode_cost buffer", bsz, e.len())?;
+    }
     // Windows go in groups: all draws of a group first, then each window is copied while
     // the rows of the window `AHEAD` places on are prefetched, so the random reads of
     // several windows are in flight at once instead of one window's at a time.
     let g = GROUP;
+    let groups = bsz.div_ceil(g);
+    // The optional buffers, cut into the same groups (None per group when absent).
+    let rw = optional_chunks(out.rewards, g * k, groups);
+    let ec = optional_chunks(out.episode_cost, g, groups);
     (
         out.states.par_chunks_mut(g * k * s_dim),
         out.actions.par_chunks_mut(g * k * a_dim),
         out.rtg.par_chunks_mut(g * k),
         out.ctg.par_chunks_mut(g * k),
-        out.rewards.par_chunks_mut(g * k),
+        rw,
         out.costs.par_chunks_mut(g * k),
         out.timesteps.par_chunks_mut(g * k),
         out.mask.par_chunks_mut(g * k),
-        out.episode_cost.par_chunks_mut(g),
+        ec,
     )
         .into_par_iter()
         .enumerate()
-        .for_each(|(gi, (st, ac, rt, ct, rw, cs, ts, mk, ec))| {
+        .for_each(|(gi, (st, ac, rt, ct, mut rw, cs, ts, mk, mut ec))| {
             let mut spans = [Span::default(); GROUP];
-            let here = ec.len();
+            let here = mk.len() / k;
             for (w, sp) in spans[..here].iter_mut().enumerate() {
                 let d = draw(steps, table, cdf, k, mode, seed, batch, (gi * g + w) as u64);
                 *sp = locate(steps, table, k, d);
@@ -474,14 +487,26 @@ fn gather(
                         actions: &mut ac[rows(a_dim)],
                         rtg: &mut rt[rows(1)],
                         ctg: &mut ct[rows(1)],
-                        rewards: &mut rw[rows(1)],
+                        rewards: rw.as_deref_mut().map(|r| &mut r[rows(1)]),
                         costs: &mut cs[rows(1)],
                         timesteps: &mut ts[rows(1)],
                         mask: &mut mk[rows(1)],
-                        episode_cost: &mut ec[w],
+                        episode_cost: ec.as_deref_mut().map(|e| &mut e[w]),
                     },
                 );
             }
         });
     Ok(())
+}
+
+/// `buffer` in chunks of `size` (one per group), or `groups` Nones when it is absent.
+fn optional_chunks(
+    buffer: Option<&mut [f32]>,
+    size: usize,
+    groups: usize,
+) -> Vec<Option<&mut [f32]>> {
+    match buffer {
+        Some(b) => b.chunks_mut(size).map(Some).collect(),
+        None => (0..groups).map(|_| None).collect(),
+    }
 }

@@ -229,7 +229,7 @@ fn an_owned_index_refuses_step_arrays_of_another_shape() {
         ..data
     };
     let mut batch = buf.batch();
-    batch.episode_cost = &mut batch.episode_cost[..2];
+    batch.episode_cost = batch.episode_cost.map(|e| &mut e[..2]);
     let err = index
         .sample(&data, k, WindowMode::Full, 0, 0, batch)
         .unwrap_err();
@@ -298,11 +298,11 @@ impl Buffers {
             actions,
             rtg,
             ctg,
-            rewards,
+            rewards: Some(rewards),
             costs,
             timesteps: &mut self.timesteps,
             mask,
-            episode_cost,
+            episode_cost: Some(episode_cost),
         }
     }
 }
@@ -317,4 +317,53 @@ impl std::fmt::Debug for Buffers {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Buffers(mask {:?})", self.f[6])
     }
+}
+
+#[test]
+fn optional_buffers_change_nothing_else() {
+    let off = [0i64, 3, 7, 12];
+    let r: Vec<f32> = (0..12).map(|i| i as f32 * 0.5).collect();
+    let obs: Vec<f32> = (0..24).map(|i| i as f32).collect();
+    let steps = Steps {
+        obs: &obs,
+        obs_dim: 2,
+        act: &r,
+        act_dim: 1,
+        rewards: &r,
+        costs: &r,
+        offsets: &off,
+        rtg_labels: &r,
+        ctg_labels: &r,
+    };
+    let (source, label_start, zeros) = ([0i64, 1, 2], [0i64, 3, 7], [0.5f32; 3]);
+    let table = Table {
+        source: &source,
+        label_start: &label_start,
+        delta_rtg: &zeros,
+        delta_ctg: &zeros,
+    };
+    let (b, k) = (70usize, 4usize); // three groups, the last one partial
+    let mut full = Buffers::new(b, k, 2, 1);
+    sample_batch(
+        &steps,
+        &table,
+        None,
+        k,
+        WindowMode::Osrl,
+        3,
+        1,
+        full.batch(),
+    )
+    .unwrap();
+    let mut lean = Buffers::new(b, k, 2, 1);
+    let mut batch = lean.batch();
+    batch.rewards = None;
+    batch.episode_cost = None;
+    sample_batch(&steps, &table, None, k, WindowMode::Osrl, 3, 1, batch).unwrap();
+    for i in [0, 1, 2, 3, 5, 6] {
+        assert_eq!(full.f[i], lean.f[i], "buffer {i}");
+    }
+    assert_eq!(full.timesteps, lean.timesteps);
+    assert!(lean.f[4].iter().all(|&x| x == 0.0) && lean.f[7].iter().all(|&x| x == 0.0));
+    assert!(full.f[7].iter().any(|&x| x != 0.0)); // the full run did write episode_cost
 }
