@@ -292,3 +292,24 @@ def test_preset_tables_resolve_their_bases_and_refuse_cycles():
         resolve_preset(table, "loop", "X")
     with pytest.raises(ConfigError, match="unknown X preset 'nowhere'"):
         resolve_preset(table, "orphan", "X")
+
+
+def test_every_train_option_is_in_one_part_and_help_groups_them(capsys):
+    import dataclasses
+
+    from cqdt.presets import PARTS, TrainConfig, model_kwargs, part, preset
+
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    listed = [name for fields in PARTS.values() for name in fields]
+    assert sorted(listed) == sorted(names) and len(listed) == len(set(listed))
+    cfg = preset("cpu-small")
+    assert part(cfg, "optim")["batch_size"] == 64 and "lr" in part(cfg, "optim")
+    kwargs = model_kwargs(cfg, 8, 2, 300)
+    assert {k: kwargs[k] for k in PARTS["model"]} == part(cfg, "model")
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    out = capsys.readouterr().out
+    for name in PARTS:
+        assert f"{name} options:" in out
+    model_group = out.index("model options:")
+    assert model_group < out.index("--embedding-dim", model_group) < out.index("optim options:")

@@ -72,10 +72,21 @@ def unwrap_optional(tp: Any) -> tuple[Any, bool]:
     return tp, False
 
 
-def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> None:
-    """Add one `--field-name` option per field of the dataclass `cls`."""
+def add_dataclass_arguments(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    cls: type[Any],
+    parts: typing.Mapping[str, tuple[str, ...]] | None = None,
+) -> None:
+    """Add one `--field-name` option per field of the dataclass `cls`; with `parts` (part
+    name -> field names), the options are listed in one help group per part."""
     hints = typing.get_type_hints(cls)
+    target: dict[str, Any] = {}
+    if parts is not None and isinstance(parser, argparse.ArgumentParser):
+        for name, names in parts.items():
+            group = parser.add_argument_group(f"{name} options")
+            target.update(dict.fromkeys(names, group))
     for f in dataclasses.fields(cls):
+        where = target.get(f.name, parser)
         tp, optional = unwrap_optional(hints[f.name])
         flag = "--" + f.name.replace("_", "-")
         default = (
@@ -87,7 +98,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> 
         help_text = f"{help_text} (default: {default!r})"
         origin = typing.get_origin(tp)
         if tp is bool:
-            parser.add_argument(
+            where.add_argument(
                 flag,
                 dest=f.name,
                 action=argparse.BooleanOptionalAction,
@@ -96,12 +107,12 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> 
             )
         elif origin in (list, tuple):
             (elem,) = typing.get_args(tp)[:1]
-            parser.add_argument(
+            where.add_argument(
                 flag, dest=f.name, type=elem, nargs="+", default=None, help=help_text
             )
         elif origin is typing.Literal:
             choices = typing.get_args(tp)
-            parser.add_argument(flag, dest=f.name, choices=choices, default=None, help=help_text)
+            where.add_argument(flag, dest=f.name, choices=choices, default=None, help=help_text)
         else:
             conv = (
                 (lambda s: None if s.lower() == "none" else float(s))
@@ -112,7 +123,7 @@ def add_dataclass_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> 
                     else tp
                 )
             )
-            parser.add_argument(flag, dest=f.name, type=conv, default=None, help=help_text)
+            where.add_argument(flag, dest=f.name, type=conv, default=None, help=help_text)
 
 
 def from_namespace(cls: type[T], ns: argparse.Namespace, base: T | None = None) -> T:

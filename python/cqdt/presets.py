@@ -138,21 +138,75 @@ class TrainConfig:
     )
 
 
-#: The TrainConfig fields that are the CDT network's own arguments (Table 5's model part).
-MODEL_FIELDS = (
-    "seq_len",
-    "embedding_dim",
-    "num_layers",
-    "num_heads",
-    "attention_dropout",
-    "residual_dropout",
-    "embedding_dropout",
-    "action_head_layers",
-    "reward_scale",
-    "cost_scale",
-    "cost_transform",
-    "cost_offset",
-)
+#: TrainConfig's fields by the part of a run they set, as data: the CLI's help groups its
+#: options by part, `part()` reads one, and `model_kwargs` is the model part. Every field
+#: is in exactly one part (a test). The config stays flat where it is stored (config.json,
+#: CLI flags, sweep overrides), so every saved run still loads.
+PARTS: dict[str, tuple[str, ...]] = {
+    "run": ("task", "dataset", "algo", "preset", "out", "seed", "device"),
+    "relabel": (
+        "pf",
+        "pf_method",
+        "separate",
+        "keep_unchanged",
+        "critics",
+        "cpq_preset",
+        "kappas",
+        "critic_units",
+        "critics_dir",
+    ),
+    "model": (
+        "seq_len",
+        "embedding_dim",
+        "num_layers",
+        "num_heads",
+        "attention_dropout",
+        "residual_dropout",
+        "embedding_dropout",
+        "action_head_layers",
+        "reward_scale",
+        "cost_scale",
+        "cost_transform",
+        "cost_offset",
+    ),
+    "optim": (
+        "batch_size",
+        "update_steps",
+        "lr",
+        "weight_decay",
+        "warmup_steps",
+        "clip_grad",
+        "loss_cost_weight",
+        "init_temperature",
+        "sample_weights",
+        "window",
+    ),
+    "baselines": ("mlp_batch_size", "mlp_hidden", "mlp_vae_hidden", "mlp_lr", "gamma", "pid"),
+    "eval": (
+        "eval_every",
+        "eval_episodes",
+        "eval_envs",
+        "target_return",
+        "eval_kappas",
+        "eval_targets",
+        "labels",
+    ),
+    "runtime": (
+        "checkpoint_every",
+        "log_every",
+        "compile",
+        "bf16",
+        "num_threads",
+        "keep_freed_memory",
+    ),
+}
+
+
+def part(cfg: TrainConfig, name: str) -> dict[str, Any]:
+    """The fields of one part of `cfg` (a key of `PARTS`), as a dict."""
+    if name not in PARTS:
+        raise ConfigError(f"unknown TrainConfig part {name!r}; choose from {sorted(PARTS)}")
+    return {field_name: getattr(cfg, field_name) for field_name in PARTS[name]}
 
 
 def model_kwargs(
@@ -164,7 +218,7 @@ def model_kwargs(
         "state_dim": state_dim,
         "action_dim": action_dim,
         "episode_len": episode_len,
-        **{name: getattr(cfg, name) for name in MODEL_FIELDS},
+        **part(cfg, "model"),
         "condition_on_cost": cfg.algo not in COST_BLIND,
     }
 

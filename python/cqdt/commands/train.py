@@ -7,13 +7,13 @@ import json
 from pathlib import Path
 
 from cqdt.config import add_dataclass_arguments, from_namespace
-from cqdt.presets import PRESETS, TrainConfig, preset
+from cqdt.presets import PARTS, PRESETS, TrainConfig, preset
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Every TrainConfig field as an option; `--preset` picks the defaults the rest override."""
     parser.epilog = f"presets: {', '.join(sorted(PRESETS))} (paper = Table 5)"
-    add_dataclass_arguments(parser, TrainConfig)
+    add_dataclass_arguments(parser, TrainConfig, PARTS)
 
 
 def main(args: argparse.Namespace) -> int:
