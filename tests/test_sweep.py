@@ -19,7 +19,7 @@ from cli_env import cli_env
 from cqdt.errors import ConfigError
 from cqdt.sweep import jobs as jobs_mod
 from cqdt.sweep import run_sweep
-from cqdt.sweep.report import load_results, render, write_report
+from cqdt.sweep.report import load_results, provenance, render, write_report
 from cqdt.sweep.spec import parse_spec
 
 SPEC = """
@@ -67,6 +67,11 @@ def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("local")
     summary = run_sweep(_spec(tmp), tmp / "out", runner="local", quiet=True)
     assert summary["done"] == 4 and summary["failed"] == [] and summary["critics"] == 1
+    (session,) = summary["sessions"]  # when, how long, and which code ran it
+    assert session["wall_s"] > 0 and summary["wall_s"] == session["wall_s"]
+    assert session["commit"] is None or len(session["commit"].split("+")[0]) == 40
+    head = provenance(tmp / "out")  # the report's first paragraph
+    assert head.startswith("Spec `") and "4 of 4 runs done" in head and "1 session(s)" in head
     return tmp / "out"
 
 
@@ -138,6 +143,8 @@ def test_kill_minus_nine_then_resume_finishes_and_keeps_finished_runs(
     for run in RUN_IDS:
         assert json.loads((out / "runs" / run / "eval.json").read_text())["step"] == 120
     assert _report(out) == _report(local_sweep)  # bit-identical to the uninterrupted grid
+    sessions = json.loads((out / "summary.json").read_text())["sessions"]
+    assert len(sessions) == 1  # the killed invocation wrote no summary; the resumed one did
 
 
 @pytest.mark.slow

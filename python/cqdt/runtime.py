@@ -219,3 +219,27 @@ def openmp_team_host() -> str:
     import torch
 
     return str(torch._C.__file__)
+
+
+def code_commit() -> str | None:
+    """The git commit of the cqdt code this process runs (its source tree's HEAD, with
+    "+dirty" when tracked files differ from it), or None for an installed package."""
+    import subprocess
+
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        head = subprocess.run(
+            ["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10
+        )
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(
+            ["git", "-C", here, "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = head.stdout.strip()
+    return f"{commit}+dirty" if dirty.stdout.strip() else commit

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +104,7 @@ def run_sweep(
     spec = load_spec(spec_path)
     runner = _runner(runner)
     folder = Path(out).resolve()
+    started = time.time()
     with folder_lock(folder):
         remove_orphan_temps(folder / "datasets")  # a variant file killed mid-write
         plan = make_plan(spec, folder)
@@ -121,8 +123,35 @@ def run_sweep(
         runs = [job for job in plan.runs if job["id"] not in skip]
         run_phase("runs", runs, runner=runner, parallel=parallel, storage=storage, quiet=quiet)
         summary = _summary(spec, plan, runner)
+        summary["sessions"] = [*_sessions(folder), _session(started)]
+        summary["wall_s"] = round(sum(x["wall_s"] for x in summary["sessions"]), 1)
         atomic_write_text(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def _sessions(folder: Path) -> list[dict[str, Any]]:
+    """The invocations recorded by earlier (resumed) runs of this sweep folder. Only an
+    invocation that got to the end writes its record, so the wall time of a killed one
+    is not counted."""
+    try:
+        sessions = json.loads((folder / "summary.json").read_text()).get("sessions", [])
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [x for x in sessions if isinstance(x, dict) and "wall_s" in x]
+
+
+def _session(started: float) -> dict[str, Any]:
+    """This invocation: when it ran, for how long, and which code ran it."""
+    from cqdt import __version__
+    from cqdt.runtime import code_commit
+
+    now = time.time()
+    return {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(started)),
+        "wall_s": round(now - started, 1),
+        "commit": code_commit(),
+        "version": __version__,
+    }
 
 
 def _summary(spec: SweepSpec, plan: Plan, runner: str) -> dict[str, Any]:

@@ -319,6 +319,25 @@ def critics_section(folder: str | Path) -> str:
     return head + "\n" + "\n".join(lines) + "\n"
 
 
+def provenance(folder: str | Path) -> str:
+    """The spec's name, the code's commits and the wall time, from the sweep's summary
+    (empty for a folder that is not a sweep)."""
+    try:
+        summary = json.loads((Path(folder) / "summary.json").read_text())
+    except (OSError, ValueError):
+        return ""
+    sessions = [x for x in summary.get("sessions", []) if isinstance(x, dict)]
+    if not sessions:
+        return f"Spec `{summary.get('spec', '?')}`.\n\n"
+    commits = sorted({str(x.get("commit") or "an installed package") for x in sessions})
+    minutes = sum(float(x.get("wall_s", 0.0)) for x in sessions) / 60
+    return (
+        f"Spec `{summary.get('spec', '?')}`, {summary.get('done', '?')} of "
+        f"{summary.get('runs', '?')} runs done; code: {', '.join(commits)}; wall time "
+        f"{minutes:.1f} min over {len(sessions)} session(s), from {sessions[0]['started']}.\n\n"
+    )
+
+
 def write_report(
     folder: str | Path,
     out: str | Path | None = None,
@@ -335,7 +354,10 @@ def write_report(
     markdown, table, targets = render(results)
     written = []
     for name, text in (
-        ("report.md", "# Sweep report\n\n" + markdown + "\n" + critics_section(folder)),
+        (
+            "report.md",
+            "# Sweep report\n\n" + provenance(folder) + markdown + "\n" + critics_section(folder),
+        ),
         ("table.csv", _csv(table)),
         ("targets.csv", _csv(targets)),
     ):
