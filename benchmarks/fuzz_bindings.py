@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import ctypes
 import json
 import time
@@ -36,17 +37,11 @@ HOSTILE_INTS = [0, 1, 2, 3, 7, -1, -(2**31), 2**31, 2**40, 2**62, 2**63 - 1, -(2
 HOSTILE_FLOATS = [0.0, -1.0, 0.5, 1.0, 1.5, float("nan"), float("inf"), -float("inf"), 1e308]
 
 
-def _load_libgomp() -> str:
-    """The system's libgomp, loaded, as the valid host of `use_openmp_team` ("libgomp.so.1"
-    where it cannot be loaded: then every call is a refusal)."""
-    try:
-        ctypes.CDLL("libgomp.so.1")
-    except OSError:
-        pass
-    return "libgomp.so.1"
-
-
-_GOMP = _load_libgomp()
+# The valid host of `use_openmp_team`: the system's libgomp, loaded here where installed
+# (where it is not, every call of it is a refusal).
+_GOMP = "libgomp.so.1"
+with contextlib.suppress(OSError):
+    ctypes.CDLL(_GOMP)
 DTYPES = [np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_, np.float16]
 
 

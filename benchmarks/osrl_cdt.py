@@ -28,9 +28,9 @@ import argparse
 import ast
 import importlib.util
 import json
+import os
 import random
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -209,8 +209,6 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], help="TrainConfig field=value")
     parser.add_argument("--out", type=Path, required=True, help="folder for our runs")
     args = parser.parse_args()
-    import os
-
     root = args.osrl or Path(os.environ.get("OSRL_SRC", ""))
     if not (root / "osrl/algorithms/cdt.py").exists():
         raise SystemExit("give an OSRL checkout with --osrl or $OSRL_SRC")
@@ -248,8 +246,7 @@ def main() -> None:
             values = [r[key] for r in runs]
             spread = statistics.stdev(values) if len(values) > 1 else 0.0
             report[f"{side}_{key}"] = [round(float(np.mean(values)), 4), round(spread, 4)]
-    print(json.dumps(report, indent=1))
-    sys.stdout.flush()
+    print(json.dumps(report, indent=1), flush=True)
 
 
 if __name__ == "__main__":

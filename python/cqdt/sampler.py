@@ -19,8 +19,9 @@ from cqdt.errors import InvalidDatasetError
 from cqdt.relabeled import RelabeledDataset
 
 Weights = Literal["cost_linear", "cost_inverse"] | np.ndarray | None
-#: Every array a batch can hold; the gather skips the optional ones when `out` lacks them.
-BATCH_KEYS = (
+#: Every array a batch can hold (the loss reads a subset: `train_loop.BATCH_KEYS`); the
+#: gather skips the optional ones when `out` lacks them.
+BUFFER_KEYS = (
     "states",
     "actions",
     "returns_to_go",
@@ -31,7 +32,7 @@ BATCH_KEYS = (
     "mask",
     "episode_cost",
 )
-OPTIONAL_KEYS = ("rewards", "episode_cost")
+OPTIONAL_BUFFER_KEYS = ("rewards", "episode_cost")
 
 
 def trajectory_weights(
@@ -117,25 +118,25 @@ class SequenceSampler:
         so a fresh batch costs no zero-fill pass either."""
         b, k = integer("batch_size", batch_size, minimum=1), self.context_len
         f32 = np.float32
-        wanted = set(BATCH_KEYS if keys is None else keys)
-        unknown = wanted - set(BATCH_KEYS)
+        wanted = set(BUFFER_KEYS if keys is None else keys)
+        unknown = wanted - set(BUFFER_KEYS)
         if unknown:
             raise InvalidDatasetError(f"buffers: unknown keys {sorted(unknown)}")
-        missing = set(BATCH_KEYS) - set(OPTIONAL_KEYS) - wanted
+        missing = set(BUFFER_KEYS) - set(OPTIONAL_BUFFER_KEYS) - wanted
         if missing:
             raise InvalidDatasetError(f"buffers: the gather always fills {sorted(missing)}")
-        every: dict[str, np.ndarray] = {
-            "states": np.empty((b, k, self.data.obs_dim), f32),
-            "actions": np.empty((b, k, self.data.act_dim), f32),
-            "returns_to_go": np.empty((b, k), f32),
-            "costs_to_go": np.empty((b, k), f32),
-            "rewards": np.empty((b, k), f32),
-            "costs": np.empty((b, k), f32),
-            "timesteps": np.empty((b, k), np.int64),
-            "mask": np.empty((b, k), f32),
-            "episode_cost": np.empty(b, f32),
+        layout: dict[str, tuple[tuple[int, ...], type[np.generic]]] = {
+            "states": ((b, k, self.data.obs_dim), f32),
+            "actions": ((b, k, self.data.act_dim), f32),
+            "returns_to_go": ((b, k), f32),
+            "costs_to_go": ((b, k), f32),
+            "rewards": ((b, k), f32),
+            "costs": ((b, k), f32),
+            "timesteps": ((b, k), np.int64),
+            "mask": ((b, k), f32),
+            "episode_cost": ((b,), f32),
         }
-        return {key: every[key] for key in BATCH_KEYS if key in wanted}
+        return {key: np.empty(*layout[key]) for key in BUFFER_KEYS if key in wanted}
 
     def sample(
         self, batch_size: int, out: dict[str, np.ndarray] | None = None

@@ -2,8 +2,8 @@
 //! gathers batches in parallel into caller-owned NumPy buffers.
 
 use numpy::{
-    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
-    PyReadwriteArrayDyn, PyUntypedArrayMethods,
+    PyArray, PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray, PyReadonlyArray1,
+    PyReadonlyArray2, PyReadwriteArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -95,6 +95,19 @@ fn optional_out<'py, T: numpy::Element>(
     }
 }
 
+/// Borrow one of the sampler's own step arrays read-only (an error, not a panic, while
+/// something else holds it writable).
+fn read<'py, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    py: Python<'py>,
+    array: &Py<PyArray<T, D>>,
+    name: &str,
+) -> PyResult<PyReadonlyArray<'py, T, D>> {
+    array
+        .bind(py)
+        .try_readonly()
+        .map_err(|e| PyValueError::new_err(format!("{name}: cannot be read now ({e})")))
+}
+
 /// The Rust side of `cqdt.SequenceSampler`: the trajectory table and weights copied and
 /// validated once at construction, and references to the per-step arrays, which each batch
 /// borrows read-only (their lengths re-checked, O(1)) while it fills the caller's buffers.
@@ -171,40 +184,13 @@ impl WindowSampler {
         out: Bound<'_, PyDict>,
         num_threads: usize,
     ) -> PyResult<()> {
-        let read = |name: &str, e: numpy::BorrowError| {
-            PyValueError::new_err(format!("{name}: cannot be read now ({e})"))
-        };
         // Inputs first: an output buffer that is one of them then fails to borrow writable.
-        let obs = self
-            .observations
-            .bind(py)
-            .try_readonly()
-            .map_err(|e| read("observations", e))?;
-        let act = self
-            .actions
-            .bind(py)
-            .try_readonly()
-            .map_err(|e| read("actions", e))?;
-        let rewards = self
-            .rewards
-            .bind(py)
-            .try_readonly()
-            .map_err(|e| read("rewards", e))?;
-        let costs = self
-            .costs
-            .bind(py)
-            .try_readonly()
-            .map_err(|e| read("costs", e))?;
-        let rtg = self
-            .rtg_labels
-            .bind(py)
-            .try_readonly()
-            .map_err(|e| read("rtg_labels", e))?;
-        let ctg = self
-            .ctg_labels
-            .bind(py)
-            .try_readonly()
-            .map_err(|e| read("ctg_labels", e))?;
+        let obs = read(py, &self.observations, "observations")?;
+        let act = read(py, &self.actions, "actions")?;
+        let rewards = read(py, &self.rewards, "rewards")?;
+        let costs = read(py, &self.costs, "costs")?;
+        let rtg = read(py, &self.rtg_labels, "rtg_labels")?;
+        let ctg = read(py, &self.ctg_labels, "ctg_labels")?;
         let data = StepData {
             obs: slice2(&obs, "observations")?,
             act: slice2(&act, "actions")?,
