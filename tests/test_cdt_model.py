@@ -12,7 +12,7 @@ from torch import nn
 
 from cqdt.models.cdt import CDT, CausalSelfAttention, gaussian_terms
 from cqdt.presets import preset
-from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model, cdt_loss, use_bf16
+from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model, cdt_loss, lr_factor, use_bf16
 
 pytestmark = pytest.mark.numeric  # kernel/learning: run again on the portable path
 
@@ -388,3 +388,29 @@ def test_fused_layer_norm_matches_torch_with_gradients(autocast: bool) -> None:
     torch.testing.assert_close(x2.grad, x.grad, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(ln.weight.grad, ref.weight.grad, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(ln.bias.grad, ref.bias.grad, rtol=1e-4, atol=1e-4)
+
+
+def test_lr_schedule_known_answers() -> None:
+    """Warmup is linear; `constant` then holds; `cosine` falls from 1 to 0.1 at the last
+    update, through 0.55 halfway, and stays at 0.1 past the end (a resumed longer run)."""
+    const = lr_factor(preset("toy", warmup_steps=10, update_steps=110))
+    cos = lr_factor(preset("toy", warmup_steps=10, update_steps=110, lr_schedule="cosine"))
+    for f in (const, cos):
+        assert [f(s) for s in (0, 4, 8)] == pytest.approx([0.1, 0.5, 0.9])
+        assert f(9) == pytest.approx(1.0)
+    assert [const(s) for s in (9, 59, 109, 500)] == [1.0] * 4
+    assert [cos(s) for s in (59, 109, 500)] == pytest.approx([0.55, 0.1, 0.1])
+    values = [cos(s) for s in range(9, 110)]
+    assert all(a >= b for a, b in zip(values, values[1:], strict=False))
+
+
+def test_trainer_applies_the_cosine_schedule() -> None:
+    cfg = preset("toy", embedding_dim=16, num_heads=2, seq_len=10, warmup_steps=2, update_steps=6)
+    cfg = dataclasses.replace(cfg, lr_schedule="cosine")
+    trainer = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    lrs = []
+    for i in range(6):
+        lrs.append(trainer.optim.param_groups[0]["lr"])
+        trainer.step(_tensors(_batch(seed=i)))
+    assert lrs == pytest.approx([cfg.lr * lr_factor(cfg)(s) for s in range(6)])
+    assert lrs[-1] < lrs[1]

@@ -78,6 +78,11 @@ class TrainConfig:
     lr: float = field(1e-4, "AdamW learning rate")
     weight_decay: float = field(1e-4, "AdamW weight decay")
     warmup_steps: int = field(500, "linear learning-rate warmup")
+    lr_schedule: Literal["constant", "cosine"] = field(
+        "constant",
+        "after the warmup: constant (OSRL, Table 5), or cosine decay to lr / 10 at the last "
+        "update (a deviation, to damp the policy's swings between evaluations at CPU budgets)",
+    )
     clip_grad: float = field(0.25, "gradient-norm clip")
     loss_cost_weight: float = field(0.02, "weight of the auxiliary cost-classification loss")
     init_temperature: float = field(0.1, "initial entropy temperature")
@@ -175,6 +180,7 @@ PARTS: dict[str, tuple[str, ...]] = {
         "lr",
         "weight_decay",
         "warmup_steps",
+        "lr_schedule",
         "clip_grad",
         "loss_cost_weight",
         "init_temperature",

@@ -91,6 +91,23 @@ def use_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     return cfg.bf16 == "on"
 
 
+def lr_factor(cfg: TrainConfig) -> Callable[[int], float]:
+    """The learning rate of update `s + 1` over `cfg.lr`: a linear warmup, then
+    `cfg.lr_schedule` (constant, or a cosine from 1 down to 0.1 at `cfg.update_steps`)."""
+    warmup = max(1, cfg.warmup_steps)
+    decay_steps = max(1, cfg.update_steps - warmup)
+
+    def factor(s: int) -> float:
+        if s + 1 < warmup:
+            return (s + 1) / warmup
+        if cfg.lr_schedule == "constant":
+            return 1.0
+        progress = min(1.0, (s + 1 - warmup) / decay_steps)
+        return 0.1 + 0.45 * (1.0 + math.cos(math.pi * progress))
+
+    return factor
+
+
 class CDTTrainer:
     """Model, optimisers, schedule and temperature of one run; `step` does one update."""
 
@@ -99,10 +116,7 @@ class CDTTrainer:
         self.device = device
         self.model = model.to(device)
         self.optim = _adamw(self.model.parameters(), cfg, device)
-        warmup = max(1, cfg.warmup_steps)
-        self.sched = torch.optim.lr_scheduler.LambdaLR(
-            self.optim, lambda s: min((s + 1) / warmup, 1.0)
-        )
+        self.sched = torch.optim.lr_scheduler.LambdaLR(self.optim, lr_factor(cfg))
         # The temperature is not a model parameter: OSRL keeps it (and its Adam) apart.
         self.log_temperature = torch.tensor(
             math.log(cfg.init_temperature), device=device, requires_grad=True
