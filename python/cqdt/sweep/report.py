@@ -58,17 +58,24 @@ class RunResult:
         )
 
 
+def eval_files(root: Path) -> list[Path]:
+    """The run summaries under `root`, sorted: every `eval.json` of a sweep's run folders
+    (Ray's own trial folders skipped), and the `eval/*.json` of a published results
+    folder (docs/results/NAME/eval/RUN.json; its subfolders are results of their own)."""
+    found = {p for p in root.rglob("eval.json") if "ray" not in p.relative_to(root).parts[:1]}
+    found.update((root / "eval").glob("*.json"))
+    return sorted(found)
+
+
 def load_results(folder: str | Path, only: Sequence[str] | None = None) -> list[RunResult]:
-    """Every eval.json under `folder` (Ray's own trial folders are skipped), sorted; with
-    `only`, just those of these run folders (a sweep's current grid)."""
+    """Every run summary under `folder` (`eval_files`), sorted; with `only`, just those of
+    these run folders (a sweep's current grid)."""
     root = Path(folder)
     if not root.is_dir():
         raise ConfigError(f"{folder} is not a folder")
     keep = None if only is None else {str(Path(p).resolve()) for p in only}
     results = []
-    for path in sorted(root.rglob("eval.json")):
-        if "ray" in path.relative_to(root).parts[:1]:
-            continue
+    for path in eval_files(root):
         if keep is not None and str(path.parent.resolve()) not in keep:
             continue
         try:
@@ -296,16 +303,24 @@ def render(results: Sequence[RunResult]) -> tuple[str, list[dict[str, Any]], lis
     return "\n\n".join(parts) + "\n", _summary_rows(summaries), targets
 
 
+def critic_reports(root: Path) -> list[tuple[Path, str]]:
+    """(report file, bank name) of every critic bank under `root`: a sweep's
+    `critics/BANK/critics_report.json`, or a published `critics/BANK.json`."""
+    found = [(p, p.parent.name) for p in root.rglob("critics_report.json")]
+    found += [(p, p.stem) for p in (root / "critics").glob("*.json")]
+    return sorted(found)
+
+
 def critics_section(folder: str | Path) -> str:
     """A table of the sweep's critic banks from their critics_report.json (empty if none)."""
     lines = []
-    for path in sorted(Path(folder).rglob("critics_report.json")):
+    for path, name in critic_reports(Path(folder)):
         rep = json.loads(path.read_text())
         d = rep["dataset"]["horizon"]
         errors = ", ".join(f"{row['horizon']['cost_error']:+.0%}" for row in rep["policy"])
         met = ", ".join(k for k, v in rep["targets"].items() if v) or "none"
         lines.append(
-            f"| {path.parent.name} | {d['relabeled_share']:.1%} ({d['relabeled_steps']} steps) "
+            f"| {name} | {d['relabeled_share']:.1%} ({d['relabeled_steps']} steps) "
             f"| {d['selection_error'][0]:.1f} | {d['negative_q_c_share']:.2%} "
             f"| {d['monotone_share']:.0%} | {errors} | {met} |"
         )
