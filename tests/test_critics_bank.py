@@ -101,7 +101,7 @@ def test_nan_and_missing_fields_are_named(tmp_path) -> None:  # type: ignore[no-
     data["costs"] = data["costs"].copy()
     data["costs"][7] = np.nan
     with pytest.raises(
-        InvalidDatasetError, match=r"costs: non-finite value \(NaN or inf\) at index 7"
+        InvalidDatasetError, match=r"costs: non-finite value \(NaN or inf\) at row 7"
     ):
         train_cpq(data, [1.0], tiny_config(), tmp_path, episode_len=3)
     data = lane_cmdp(4, 3)

@@ -137,11 +137,11 @@ def _bad(**changes):
                     np.float32
                 )
             ),
-            "observations: non-finite value at row 4",
+            "observations: non-finite value (NaN or inf) at row 4",
         ),
         (
             _bad(costs=lambda v: np.where(np.arange(12) == 7, np.inf, v).astype(np.float32)),
-            "costs: non-finite value at row 7",
+            "costs: non-finite value (NaN or inf) at row 7",
         ),
         (_bad(actions=lambda v: v[:-1]), "actions: shape (11, 2)"),
         (_bad(next_observations=lambda v: v[:, :2]), "next_observations: shape (12, 2)"),
@@ -187,7 +187,9 @@ def test_load_rejects_bad_files(tmp_path: Path) -> None:
     data = make_data()
     data["terminals"] = data["terminals"].astype(np.uint8) * 2
     _write_raw(tmp_path / "flags.hdf5", data)
-    with pytest.raises(InvalidDatasetError, match="terminals: flags must be 0/1"):
+    with pytest.raises(
+        InvalidDatasetError, match="flags.hdf5: terminals: flag 2 at index 7 is not 0 or 1"
+    ):
         load_dsrl(tmp_path / "flags.hdf5")
     data = make_data()
     data["rewards"] = np.array(["a"] * 12, dtype="S1")

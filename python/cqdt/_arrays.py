@@ -105,7 +105,7 @@ def check_finite(name: str, arr: np.ndarray, num_threads: int = 0) -> None:
         flat = int(bad[0]) if bad.size else None
     if flat is not None:
         row = flat // max(1, arr.shape[1]) if arr.ndim == 2 else flat
-        raise InvalidDatasetError(f"{name}: non-finite value (NaN or inf) at index {row}")
+        raise InvalidDatasetError(f"{name}: non-finite value (NaN or inf) at row {row}")
 
 
 def threads(num_threads: int | None) -> int:

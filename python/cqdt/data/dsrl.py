@@ -19,6 +19,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from cqdt import _arrays
 from cqdt.errors import CQDTError, InvalidDatasetError
 from cqdt.io import atomic_path
 
@@ -37,10 +38,6 @@ class DatasetWriteError(CQDTError, OSError):
     """A dataset could not be written (full disk, unwritable folder); nothing was left behind."""
 
 
-def _first_bad_row(bad: np.ndarray) -> int:
-    return int(np.flatnonzero(bad.reshape(bad.shape[0], -1).any(axis=1))[0])
-
-
 def _check_keys_and_kinds(data: Mapping[str, Any]) -> None:
     missing = [k for k in DSRL_KEYS if k not in data]
     if missing:
@@ -56,38 +53,23 @@ def _check_keys_and_kinds(data: Mapping[str, Any]) -> None:
             raise InvalidDatasetError(f"{key}: dtype {value.dtype}, expected bool flags")
 
 
-def _as_flags(key: str, value: np.ndarray) -> np.ndarray:
-    if value.dtype == np.bool_:
-        return value
-    bad = (value != 0) & (value != 1)
-    if bad.any():
-        row = _first_bad_row(bad)
-        raise InvalidDatasetError(
-            f"{key}: flags must be 0/1 (bool), found {value.reshape(value.shape[0], -1)[row]} "
-            f"at row {row}"
-        )
-    flags: np.ndarray = value != 0
-    return flags
-
-
 def canonicalize_dsrl(
     data: Mapping[str, Any], *, obs_dim: int | None = None, act_dim: int | None = None
 ) -> dict[str, np.ndarray]:
     """Cast what DSRL's reader tolerates to the canonical form, then validate.
 
     (N, 1) columns are squeezed, float values become float32, 0/1 flags become bool; extra
-    keys are passed through. Raises `InvalidDatasetError` naming the field and row.
+    keys are passed through. The casts are the relabel API's own (`cqdt._arrays`), so a
+    file and an in-memory dict are refused in the same words. Raises
+    `InvalidDatasetError` naming the field and row.
     """
     _check_keys_and_kinds(data)
     out: dict[str, np.ndarray] = dict(data)
-    n = int(np.shape(data["observations"])[0]) if np.ndim(data["observations"]) else 0
+    for key in _MATRIX_KEYS:
+        out[key] = np.ascontiguousarray(data[key], dtype=np.float32)
     for key in _COLUMN_KEYS:
-        if out[key].ndim == 2 and out[key].shape == (n, 1):
-            out[key] = out[key][:, 0]
-    for key in FLOAT_KEYS:
-        out[key] = np.ascontiguousarray(out[key], dtype=np.float32)
-    for key in FLAG_KEYS:
-        out[key] = np.ascontiguousarray(_as_flags(key, out[key]))
+        dtype = np.bool_ if key in FLAG_KEYS else np.float32
+        out[key] = _arrays.vector(key, data[key], dtype)
     validate_dsrl(out, obs_dim=obs_dim, act_dim=act_dim)
     return out
 
@@ -129,9 +111,7 @@ def validate_dsrl(
             f"actions: dim {data['actions'].shape[1]}, task expects {act_dim}"
         )
     for key in FLOAT_KEYS:
-        bad = ~np.isfinite(data[key])
-        if bad.any():
-            raise InvalidDatasetError(f"{key}: non-finite value at row {_first_bad_row(bad)}")
+        _arrays.check_finite(key, data[key])
     if not (data["terminals"][-1] or data["timeouts"][-1]):
         done = np.flatnonzero(data["terminals"] | data["timeouts"])
         start = int(done[-1]) + 1 if done.size else 0
