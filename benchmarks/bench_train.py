@@ -34,6 +34,7 @@ from torch.utils.data import DataLoader, IterableDataset
 
 import cqdt
 from cqdt import _kernels
+from cqdt.models.cdt import CDT
 from cqdt.pipeline import packaged_dataset
 from cqdt.presets import preset
 from cqdt.runtime import (
@@ -43,7 +44,7 @@ from cqdt.runtime import (
     portable_kernels,
     share_openmp_team,
 )
-from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model
+from cqdt.train_loop import CDTTrainer, batch_to_tensors
 
 K = 10
 
@@ -208,11 +209,11 @@ def cqdt_stepper(relabeled, batch: int, compile_: bool, portable: bool = False):
     """
     torch.manual_seed(0)
     cfg = preset("paper", batch_size=batch, compile=compile_, bf16="off" if portable else "auto")
-    trainer = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    trainer = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
     sampler = cqdt.SequenceSampler(relabeled, K, seed=0, weights="cost_linear", window="osrl")
 
     def step() -> tuple[float, float]:
-        keep_freed_memory(cfg.keep_freed_memory)
+        keep_freed_memory(cfg.runtime.keep_freed_memory)
         _kernels.force_portable_kernels(portable or portable_kernels())
         share_openmp_team(not portable)  # (stays off under CQDT_KERNELS=portable)
         b, d = _timed(lambda: batch_to_tensors(sampler.sample(batch), torch.device("cpu")))
@@ -251,7 +252,7 @@ def loss_curve(relabeled, steps: int, batch: int, compile_: bool) -> dict[str, A
     for name, bf16, comp in (("fp32_eager", "off", False), ("fast", "auto", compile_)):
         torch.manual_seed(0)
         cfg = preset("paper", batch_size=batch, bf16=bf16, compile=comp)
-        tr = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+        tr = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
         curves[name] = [
             float(tr.step(batch_to_tensors(b, torch.device("cpu")))["train/loss"]) for b in batches
         ]
@@ -274,7 +275,7 @@ def bench_eval(episodes: int) -> dict[str, float]:
 
     task = get_task("CarCircle")
     torch.manual_seed(0)
-    model = build_model(preset("paper"), 8, 2, 300).eval()
+    model = CDT(**preset("paper").model_kwargs(8, 2, 300)).eval()
     make = env_factory(task)
     out = {}
     for name, n in (("batched", episodes), ("one_at_a_time", 1)):

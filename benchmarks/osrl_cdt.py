@@ -73,60 +73,60 @@ def train_osrl(
     task = get_task(cfg.task)
     oc = _osrl_task_config(root, task.env_id)
     _seed(cfg.seed)
-    env = OfflineEnvWrapper(wrap_env(make_env(task), reward_scale=cfg.reward_scale))
+    env = OfflineEnvWrapper(wrap_env(make_env(task), reward_scale=cfg.model.reward_scale))
     act_space = env.action_space
     model = mods["cdt"].CDT(
         state_dim=task.obs_dim,
         action_dim=task.act_dim,
         max_action=float(act_space.high[0]),
-        embedding_dim=cfg.embedding_dim,
-        seq_len=cfg.seq_len,
+        embedding_dim=cfg.model.embedding_dim,
+        seq_len=cfg.model.seq_len,
         episode_len=task.episode_len,
-        num_layers=cfg.num_layers,
-        num_heads=cfg.num_heads,
-        attention_dropout=cfg.attention_dropout,
-        residual_dropout=cfg.residual_dropout,
-        embedding_dropout=cfg.embedding_dropout,
+        num_layers=cfg.model.num_layers,
+        num_heads=cfg.model.num_heads,
+        attention_dropout=cfg.model.attention_dropout,
+        residual_dropout=cfg.model.residual_dropout,
+        embedding_dropout=cfg.model.embedding_dropout,
         time_emb=oc.time_emb,
         use_rew=oc.use_rew,
         use_cost=oc.use_cost,
-        cost_transform=cfg.cost_transform,
+        cost_transform=cfg.model.cost_transform,
         add_cost_feat=oc.add_cost_feat,
         mul_cost_feat=oc.mul_cost_feat,
         cat_cost_feat=oc.cat_cost_feat,
-        action_head_layers=cfg.action_head_layers,
+        action_head_layers=cfg.model.action_head_layers,
         cost_prefix=oc.cost_prefix,
         stochastic=oc.stochastic,
-        init_temperature=cfg.init_temperature,
+        init_temperature=cfg.optim.init_temperature,
         target_entropy=-task.act_dim,
     )
     trainer = mods["cdt"].CDTTrainer(
         model,
         env,
-        learning_rate=cfg.lr,
-        weight_decay=cfg.weight_decay,
+        learning_rate=cfg.optim.lr,
+        weight_decay=cfg.optim.weight_decay,
         betas=oc.betas,
-        clip_grad=cfg.clip_grad,
-        lr_warmup_steps=cfg.warmup_steps,
-        reward_scale=cfg.reward_scale,
-        cost_scale=cfg.cost_scale,
-        loss_cost_weight=cfg.loss_cost_weight,
+        clip_grad=cfg.optim.clip_grad,
+        lr_warmup_steps=cfg.optim.warmup_steps,
+        reward_scale=cfg.model.reward_scale,
+        cost_scale=cfg.model.cost_scale,
+        loss_cost_weight=cfg.optim.loss_cost_weight,
         loss_state_weight=oc.loss_state_weight,
         cost_reverse=oc.cost_reverse,
         no_entropy=oc.no_entropy,
         device="cpu",
     )
-    offset = 70.0 if cfg.sample_weights == "cost_linear" else None
+    offset = 70.0 if cfg.optim.sample_weights == "cost_linear" else None
     dataset = mods["dataset"].SequenceDataset(
         data,
-        seq_len=cfg.seq_len,
-        reward_scale=cfg.reward_scale,
-        cost_scale=cfg.cost_scale,
+        seq_len=cfg.model.seq_len,
+        reward_scale=cfg.model.reward_scale,
+        cost_scale=cfg.model.cost_scale,
         deg=task.pf_deg,
         pf_sample=oc.pf_sample,
         max_rew_decrease=task.pf_max_rew_decrease,
         beta=oc.beta,
-        augment_percent=oc.augment_percent if cfg.pf else 0.0,
+        augment_percent=oc.augment_percent if cfg.relabel.pf else 0.0,
         cost_reverse=oc.cost_reverse,
         max_reward=task.pf_max_reward,
         min_reward=task.pf_min_reward,
@@ -134,7 +134,7 @@ def train_osrl(
         rmin=oc.rmin,
         cost_bins=oc.cost_bins,
         npb=oc.npb,
-        cost_sample=cfg.sample_weights != "none",
+        cost_sample=cfg.optim.sample_weights != "none",
         cost_transform=(lambda x: offset - x) if offset else (lambda x: 1 / (x + 10)),
         start_sampling=oc.start_sampling,
         prob=oc.prob,
@@ -147,17 +147,17 @@ def train_osrl(
         rstd=oc.rstd,
         cstd=oc.cstd,
     )
-    batches = iter(DataLoader(dataset, batch_size=cfg.batch_size, num_workers=0))
-    for _ in range(cfg.update_steps):
+    batches = iter(DataLoader(dataset, batch_size=cfg.optim.batch_size, num_workers=0))
+    for _ in range(cfg.optim.update_steps):
         states, actions, returns, ctg, steps, mask, episode_cost, costs = next(batches)
         trainer.train_one_step(states, actions, returns, ctg, steps, mask, episode_cost, costs)
     out = []
     for r_star, kappa in targets:
         ret, cost, _ = trainer.evaluate(
-            cfg.eval_episodes, r_star * cfg.reward_scale, kappa * cfg.cost_scale
+            cfg.eval.eval_episodes, r_star * cfg.model.reward_scale, kappa * cfg.model.cost_scale
         )
         # OSRL's evaluate divides the raw episode cost by cost_scale (right only at 1)
-        cost *= cfg.cost_scale
+        cost *= cfg.model.cost_scale
         out.append({"target_return": r_star, "kappa": kappa, "reward": ret, "cost": cost})
     return out
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import replace as dataclasses_replace
 from pathlib import Path
 from typing import Any
 
@@ -290,7 +289,7 @@ def test_cqdt_relabels_with_lagrangian_critics(critics: str, tmp_path: Path) -> 
     )
     run = train(cfg, quiet=True, final_eval=False)
     saved = json.loads((run / "critics" / "config.json").read_text())
-    assert saved["algo"] == critics and saved["eval_kappas"] == [10.0, 60.0]
+    assert saved["algo"] == critics and saved["eval"]["eval_kappas"] == [10.0, 60.0]
     stats = json.loads((run / "relabel_stats.json").read_text())
     assert stats["mode"] == "joint" and sum(stats["kappa_histogram"]) == stats["trajectories_in"]
 
@@ -336,9 +335,9 @@ def test_qdt_relabels_with_cql_state_values(tmp_path: Path) -> None:
 def test_a_failed_baseline_start_does_not_claim_the_folder(tmp_path: Path) -> None:
     cfg = preset("toy", **TINY, task="toy", algo="bc-safe", eval_kappas=(1.0,))  # min cost 2
     with pytest.raises(InvalidDatasetError, match="kappa=1 "):
-        train(dataclasses_replace(cfg, out=str(tmp_path)), quiet=True)
+        train(cfg.replace(out=str(tmp_path)), quiet=True)
     assert not (tmp_path / "config.json").exists()
     # the corrected retry into the same folder starts cleanly
-    fixed = dataclasses_replace(cfg, out=str(tmp_path), eval_kappas=(10.0,), update_steps=2)
+    fixed = cfg.replace(out=str(tmp_path), eval_kappas=(10.0,), update_steps=2)
     train(fixed, quiet=True, final_eval=False)
     assert (tmp_path / "config.json").exists()

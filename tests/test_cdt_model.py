@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -12,7 +11,7 @@ from torch import nn
 
 from cqdt.models.cdt import CDT, CausalSelfAttention, gaussian_terms
 from cqdt.presets import preset
-from cqdt.train_loop import CDTTrainer, batch_to_tensors, build_model, cdt_loss, lr_factor, use_bf16
+from cqdt.train_loop import CDTTrainer, batch_to_tensors, cdt_loss, lr_factor, use_bf16
 
 pytestmark = pytest.mark.numeric  # kernel/learning: run again on the portable path
 
@@ -45,7 +44,7 @@ def _fwd(model: CDT, t: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
 def test_parameter_count_matches_osrl_carcircle() -> None:
     # OSRL's CDT for CarCircle has 638,862 parameters (digest §1.2), including a
     # Linear(128, 8) state head (1,032) that cqdt drops because its loss weight is 0.
-    model = build_model(preset("paper"), 8, 2, 300)
+    model = CDT(**preset("paper").model_kwargs(8, 2, 300))
     assert sum(p.numel() for p in model.parameters()) == 638_862 - (128 * 8 + 8)
 
 
@@ -66,7 +65,7 @@ def test_attention_matches_multihead_attention_reference() -> None:
 
 def test_action_at_t_sees_past_and_current_state_but_not_current_action() -> None:
     torch.manual_seed(0)
-    model = build_model(preset("paper"), 8, 2, 300).eval()
+    model = CDT(**preset("paper").model_kwargs(8, 2, 300)).eval()
     base = _tensors(_batch())
     mu0 = _fwd(model, base)[0]
     changed = {k: v.clone() for k, v in base.items()}
@@ -83,7 +82,7 @@ def test_action_at_t_sees_past_and_current_state_but_not_current_action() -> Non
 
 def test_right_padding_does_not_change_valid_outputs() -> None:
     torch.manual_seed(0)
-    model = build_model(preset("paper"), 8, 2, 300).eval()
+    model = CDT(**preset("paper").model_kwargs(8, 2, 300)).eval()
     t = _tensors(_batch())
     short = {k: v[:, :7] for k, v in t.items()}
     torch.testing.assert_close(
@@ -121,7 +120,7 @@ def test_gaussian_terms_match_torch_normal() -> None:
 
 def test_loss_matches_osrl_formula() -> None:
     torch.manual_seed(0)
-    model = build_model(preset("paper"), 8, 2, 300).eval()
+    model = CDT(**preset("paper").model_kwargs(8, 2, 300)).eval()
     t = _tensors(_batch())
     alpha = torch.tensor(0.1)
     loss, ll, _, acc = cdt_loss(model, t, alpha, 0.02)
@@ -166,7 +165,7 @@ def test_training_learns_a_state_conditioned_action() -> None:
         warmup_steps=10,
         init_temperature=0.01,
     )
-    trainer = CDTTrainer(build_model(cfg, 8, 2, 50), cfg, torch.device("cpu"))
+    trainer = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 50)), cfg, torch.device("cpu"))
 
     def batch(seed: int) -> dict[str, torch.Tensor]:
         b = _batch(64, 4, 8, 2, seed)
@@ -193,14 +192,14 @@ def test_training_learns_a_state_conditioned_action() -> None:
 
 
 def test_trainer_state_roundtrip_continues_identically() -> None:
-    cfg = dataclasses.replace(preset("toy"), embedding_dim=16, num_heads=2, seq_len=10)
+    cfg = preset("toy").replace(embedding_dim=16, num_heads=2, seq_len=10)
     torch.manual_seed(0)
-    a = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    a = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
     batches = [_tensors(_batch(seed=i)) for i in range(6)]
     for b in batches[:3]:
         a.step(b)
     state = a.state_dict()
-    b_tr = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    b_tr = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
     b_tr.load_state_dict(state)
     for b in batches[3:]:
         la, lb = a.step(b)["train/loss"], b_tr.step(b)["train/loss"]
@@ -231,7 +230,7 @@ def _full_forward(model: CDT, t: dict[str, torch.Tensor]) -> tuple[torch.Tensor,
 
 def test_pruned_last_block_equals_full_computation() -> None:
     torch.manual_seed(0)
-    model = build_model(preset("paper"), 8, 2, 300).eval()
+    model = CDT(**preset("paper").model_kwargs(8, 2, 300)).eval()
     t = _tensors(_batch())
     mu, _, logits = _fwd(model, t)
     want_mu, want_logits = _full_forward(model, t)
@@ -406,11 +405,11 @@ def test_lr_schedule_known_answers() -> None:
 
 def test_trainer_applies_the_cosine_schedule() -> None:
     cfg = preset("toy", embedding_dim=16, num_heads=2, seq_len=10, warmup_steps=2, update_steps=6)
-    cfg = dataclasses.replace(cfg, lr_schedule="cosine")
-    trainer = CDTTrainer(build_model(cfg, 8, 2, 300), cfg, torch.device("cpu"))
+    cfg = cfg.replace(lr_schedule="cosine")
+    trainer = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
     lrs = []
     for i in range(6):
         lrs.append(trainer.optim.param_groups[0]["lr"])
         trainer.step(_tensors(_batch(seed=i)))
-    assert lrs == pytest.approx([cfg.lr * lr_factor(cfg)(s) for s in range(6)])
+    assert lrs == pytest.approx([cfg.optim.lr * lr_factor(cfg)(s) for s in range(6)])
     assert lrs[-1] < lrs[1]

@@ -77,14 +77,20 @@ def test_length_checks_come_before_the_critics(tmp_path: Path) -> None:
 
 def test_paper_preset_is_table5() -> None:
     cfg = preset("paper")
-    assert (cfg.embedding_dim, cfg.num_layers, cfg.num_heads, cfg.seq_len) == (128, 3, 8, 10)
-    assert (cfg.batch_size, cfg.update_steps, cfg.lr, cfg.weight_decay) == (
+    model, opt = cfg.model, cfg.optim
+    assert (model.embedding_dim, model.num_layers, model.num_heads, model.seq_len) == (
+        128,
+        3,
+        8,
+        10,
+    )
+    assert (opt.batch_size, opt.update_steps, opt.lr, opt.weight_decay) == (
         2048,
         100_000,
         1e-4,
         1e-4,
     )
-    assert cfg.attention_dropout == cfg.residual_dropout == cfg.embedding_dropout == 0.1
+    assert model.attention_dropout == model.residual_dropout == model.embedding_dropout == 0.1
     assert set(PRESETS) >= {"paper", "cpu-small", "toy"}
 
 
@@ -93,8 +99,9 @@ def test_cli_options_override_the_chosen_preset() -> None:
     train_cmd.add_arguments(parser)
     ns = parser.parse_args(["--preset", "cpu-small", "--lr", "0.5", "--algo", "qdt", "--no-pf"])
     cfg = from_namespace(TrainConfig, ns, base=preset(ns.preset))
-    assert cfg.lr == 0.5 and cfg.algo == "qdt" and not cfg.pf and cfg.preset == "cpu-small"
-    assert cfg.embedding_dim == PRESETS["cpu-small"]["embedding_dim"]
+    assert cfg.optim.lr == 0.5 and cfg.algo == "qdt" and not cfg.relabel.pf
+    assert cfg.preset == "cpu-small"
+    assert cfg.model.embedding_dim == PRESETS["cpu-small"]["embedding_dim"]
 
 
 def test_plots_write_pngs(tmp_path: Path) -> None:

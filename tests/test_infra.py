@@ -297,15 +297,25 @@ def test_preset_tables_resolve_their_bases_and_refuse_cycles():
 def test_every_train_option_is_in_one_part_and_help_groups_them(capsys):
     import dataclasses
 
-    from cqdt.presets import PARTS, TrainConfig, model_kwargs, part, preset
+    from cqdt.presets import PARTS, TrainConfig, preset
 
-    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    default = TrainConfig()
+    parts = {
+        f.name: type(getattr(default, f.name))
+        for f in dataclasses.fields(TrainConfig)
+        if dataclasses.is_dataclass(getattr(default, f.name))
+    }
+    names = [f.name for f in dataclasses.fields(TrainConfig) if f.name not in parts]
+    names += [g.name for tp in parts.values() for g in dataclasses.fields(tp)]
     listed = [name for fields in PARTS.values() for name in fields]
     assert sorted(listed) == sorted(names) and len(listed) == len(set(listed))
+    assert list(PARTS) == ["run", *parts] and sorted(default.flat()) == sorted(listed)
+    for name, tp in parts.items():
+        assert PARTS[name] == tuple(g.name for g in dataclasses.fields(tp))
     cfg = preset("cpu-small")
-    assert part(cfg, "optim")["batch_size"] == 64 and "lr" in part(cfg, "optim")
-    kwargs = model_kwargs(cfg, 8, 2, 300)
-    assert {k: kwargs[k] for k in PARTS["model"]} == part(cfg, "model")
+    assert cfg.optim.batch_size == 64 and "lr" in PARTS["optim"]
+    kwargs = cfg.model_kwargs(8, 2, 300)
+    assert {k: kwargs[k] for k in PARTS["model"]} == dataclasses.asdict(cfg.model)
     with pytest.raises(SystemExit):
         main(["train", "--help"])
     out = capsys.readouterr().out

@@ -83,7 +83,7 @@ def test_local_sweep_runs_every_point_and_trains_one_critic_bank(local_sweep: Pa
     assert len(banks) == 1  # critics_seed = 0: both CQDT seeds read one bank
     for run in RUN_IDS:
         cfg = json.loads((local_sweep / "runs" / run / "config.json").read_text())
-        assert cfg["critics_dir"] == (str(banks[0]) if "cqdt" in run else "")
+        assert cfg["relabel"]["critics_dir"] == (str(banks[0]) if "cqdt" in run else "")
         assert not (local_sweep / "runs" / run / "critics").exists()  # never trained in the run
         status = json.loads((local_sweep / "runs" / run / "sweep.json").read_text())
         assert status["state"] == "done" and status["torch_threads"] == 1
@@ -235,7 +235,9 @@ def test_grid_axes_expand_into_named_runs_with_labels() -> None:
         "seed": "0",
         "eval_targets": "kappas",
     }
-    assert all(r.config.update_steps == 120 and r.config.num_threads == 1 for r in runs)
+    assert all(
+        r.config.optim.update_steps == 120 and r.config.runtime.num_threads == 1 for r in runs
+    )
 
 
 def _eval_json(

@@ -80,12 +80,12 @@ def test_kill_minus_nine_then_resume_matches_uninterrupted(tmp_path: Path, algo:
         assert final["extra"]["sampler"]["batch_index"] == STEPS
         assert torch.equal(want["log_temperature"], final["trainer"]["log_temperature"])
         model, cfg = load_policy(out)
-        assert cfg.update_steps == STEPS and not model.training
+        assert cfg.optim.update_steps == STEPS and not model.training
     else:
         from cqdt.algos.trainer import load_baseline
 
         policy, cfg = load_baseline(out)
-        assert cfg.update_steps == STEPS and cfg.algo == algo and not policy.training
+        assert cfg.optim.update_steps == STEPS and cfg.algo == algo and not policy.training
 
 
 def test_resume_with_a_different_config_is_refused(tmp_path: Path) -> None:
@@ -116,7 +116,8 @@ def test_loading_an_unfinished_run_warns(tmp_path: Path, caplog: pytest.LogCaptu
         load_policy(run)
     assert "unfinished" not in caplog.text
     cfg = json.loads((run / "config.json").read_text())  # as if killed after 2 of 5 updates
-    (run / "config.json").write_text(json.dumps({**cfg, "update_steps": 5}))
+    cfg["optim"]["update_steps"] = 5
+    (run / "config.json").write_text(json.dumps(cfg))
     with caplog.at_level("WARNING", logger="cqdt.train"):
         load_policy(run)
     assert "unfinished: its policy has 2 of 5 updates" in caplog.text

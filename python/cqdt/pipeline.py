@@ -104,8 +104,8 @@ def cpq_config(name: str) -> Any:
 
 
 def critic_kappas(cfg: TrainConfig, task: TaskSpec) -> tuple[float, ...]:
-    """The cost limits of a run's critic bank: `cfg.kappas`, else the task's Table 4 list."""
-    return tuple(cfg.kappas) or task.cpq_kappas
+    """The cost limits of a run's critic bank: `relabel.kappas`, else the task's Table 4 list."""
+    return tuple(cfg.relabel.kappas) or task.cpq_kappas
 
 
 def train_critics(
@@ -119,7 +119,7 @@ def train_critics(
 ) -> Path:
     """Train (or resume, or find finished) the critics a run of `cfg` relabels with.
 
-    `cfg.critics` picks them: CPQ (a `train_cpq` run) or BCQ-L / BEAR-L (a `cqdt train
+    `relabel.critics` picks them: CPQ (a `train_cpq` run) or BCQ-L / BEAR-L (a `cqdt train
     --algo` run with one policy per critic κ). What they depend on: the dataset,
     `critic_kappas`, the critic algorithm's config, the episode length, the seed and the
     device; a sweep shares one bank among the runs that agree on those.
@@ -136,7 +136,7 @@ def train_critics(
         train_cpq(
             dataset,
             critic_kappas(cfg, task),
-            cpq_config(cfg.cpq_preset),
+            cpq_config(cfg.relabel.cpq_preset),
             run_dir,
             episode_len=task.episode_len,
             seed=seed,
@@ -147,8 +147,8 @@ def train_critics(
 
 
 def critic_algorithm(cfg: TrainConfig) -> str:
-    """Whose critics a run relabels with: CQL for QDT, else `cfg.critics`."""
-    return "cql" if cfg.algo == "qdt" else cfg.critics
+    """Whose critics a run relabels with: CQL for QDT, else `relabel.critics`."""
+    return "cql" if cfg.algo == "qdt" else cfg.relabel.critics
 
 
 #: The fields of a TrainConfig that a BCQ-L / BEAR-L / CQL critic run depends on.
@@ -175,14 +175,16 @@ def baseline_critics_config(cfg: TrainConfig, task: TaskSpec, out: Path, seed: i
     """The `cqdt train --algo bcq-lag|bear-lag|cql` run behind BCQL-CDT / BEARL-CDT / QDT:
     one policy per critic κ (CQL: one), the run's own budget and mlp_* options, no
     evaluation."""
-    values = {name: getattr(cfg, name) for name in BASELINE_CRITIC_FIELDS}
-    return TrainConfig(
-        **values,
-        algo=critic_algorithm(cfg),  # type: ignore[arg-type]
-        preset=cfg.preset,
-        seed=seed,
-        out=str(out),
-        eval_kappas=critic_kappas(cfg, task),
+    flat = cfg.flat()
+    return TrainConfig.from_flat(
+        {
+            **{name: flat[name] for name in BASELINE_CRITIC_FIELDS},
+            "algo": critic_algorithm(cfg),
+            "preset": cfg.preset,
+            "seed": seed,
+            "out": str(out),
+            "eval_kappas": critic_kappas(cfg, task),
+        }
     )
 
 
@@ -192,12 +194,12 @@ def critic_values(
     """Train (or reuse) the critic bank and evaluate Q_r, Q_c [m, N] on the dataset."""
     from cqdt.algos.critics import load_value_functions
 
-    if cfg.critics_dir:
-        run_dir = Path(cfg.critics_dir)
+    if cfg.relabel.critics_dir:
+        run_dir = Path(cfg.relabel.critics_dir)
     else:
         run_dir = train_critics(cfg, task, dataset, out / "critics", seed=cfg.seed, quiet=quiet)
     bank = load_value_functions(run_dir)
-    q_r, q_c = bank.evaluate(dataset, units=cfg.critic_units)
+    q_r, q_c = bank.evaluate(dataset, units=cfg.relabel.critic_units)
     if cfg.algo == "qdt-cpq":  # its one reward critic: the least constrained of the bank
         row = int(np.argmax(bank.kappas))
         q_r, q_c = q_r[row : row + 1], q_c[row : row + 1]
@@ -260,7 +262,8 @@ def prepare(
 
     if cfg.algo not in RELABEL_MODE:
         raise ConfigError(f"unknown algo {cfg.algo!r}; choose from {sorted(RELABEL_MODE)}")
-    if cfg.separate and cfg.algo != "cqdt":
+    rel = cfg.relabel
+    if rel.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     # Cheap checks first: a trajectory or a context longer than the task's episode would
@@ -271,15 +274,15 @@ def prepare(
             f"{task.name}: a trajectory has {lengths.max()} steps, more than the task's "
             f"episode_len {task.episode_len} (the timestep table would overflow)"
         )
-    if cfg.seq_len > task.episode_len:
+    if cfg.model.seq_len > task.episode_len:
         raise ConfigError(
-            f"TrainConfig.seq_len {cfg.seq_len} is longer than {task.name}'s episodes "
+            f"TrainConfig.seq_len {cfg.model.seq_len} is longer than {task.name}'s episodes "
             f"({task.episode_len} steps)"
         )
-    mode: Mode = "separate" if cfg.separate else RELABEL_MODE[cfg.algo]
+    mode: Mode = "separate" if rel.separate else RELABEL_MODE[cfg.algo]
     method: PFMethod = "none"
-    if cfg.pf:
-        method = PF_METHOD[cfg.algo] if cfg.pf_method == "auto" else cfg.pf_method
+    if rel.pf:
+        method = PF_METHOD[cfg.algo] if rel.pf_method == "auto" else rel.pf_method
     q_r = q_c = None
     critics_dir = None
     if mode != "none":
@@ -291,7 +294,7 @@ def prepare(
         q_c,
         mode=mode,
         method=method,
-        keep_unchanged=cfg.keep_unchanged,
+        keep_unchanged=rel.keep_unchanged,
         seed=cfg.seed,
     )
     stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}
@@ -303,7 +306,8 @@ def make_sampler(data: TrainingData, cfg: TrainConfig, seed: int) -> Any:
     """A `SequenceSampler` over the relabeled data with the config's weights and windows."""
     from cqdt.sampler import SequenceSampler
 
-    weights = None if cfg.sample_weights == "none" else cfg.sample_weights
+    opt = cfg.optim
+    weights = None if opt.sample_weights == "none" else opt.sample_weights
     return SequenceSampler(
-        data.relabeled, cfg.seq_len, seed=seed, weights=weights, window=cfg.window
+        data.relabeled, cfg.model.seq_len, seed=seed, weights=weights, window=opt.window
     )

@@ -10,15 +10,37 @@ tiny model for the stitching CMDP. Every result records the preset it came from.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from typing import Any, Literal
 
-from cqdt.config import field, resolve_preset
-from cqdt.errors import ConfigError
+from cqdt.config import (
+    field,
+    flat_fields,
+    flatten,
+    from_flat,
+    part_types,
+    replace_flat,
+    resolve_preset,
+)
+from cqdt.train_parts import (
+    BaselineConfig,
+    EvalConfig,
+    ModelConfig,
+    OptimConfig,
+    RelabelConfig,
+    RuntimeConfig,
+)
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """One CDT / CQDT / QDT training run; saved as `config.json` next to its outputs."""
+    """One CDT / CQDT / QDT training run; saved as `config.json` next to its outputs.
+
+    The run's own fields are at the top, the rest in one part each (`cqdt.train_parts`).
+    Field names are unique across parts, so flat names stay the interface: `replace`,
+    `from_flat`, CLI flags, sweep overrides, presets, and `flat()`, the form that
+    identifies a run (resume checks, sweep keys) as it did before the parts were nested.
+    """
 
     task: str = field(
         "CarCircle",
@@ -50,183 +72,49 @@ class TrainConfig:
     out: str = field("runs/train", "output folder (config, metrics, checkpoints, plots)")
     seed: int = field(0, "seed for torch, numpy, sampler, critics and evaluation")
     device: str = field("auto", "torch device; auto picks CUDA when present")
-    pf: bool = field(True, "Pareto-frontier augmentation; --no-pf is Ablation 2")
-    pf_method: Literal["auto", "paper", "osrl"] = field(
-        "auto",
-        "augmentation: paper = Algorithm 4, osrl = CDT's; auto: osrl for cdt, paper for cqdt",
-    )
-    separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
-    keep_unchanged: bool = field(
-        True, "add every relabeled copy (T ∪ {τ'} as a multiset); --no-keep-unchanged: changed only"
-    )
-    # model (Table 5)
-    embedding_dim: int = field(128, "transformer width")
-    num_layers: int = field(3, "transformer blocks")
-    num_heads: int = field(8, "attention heads")
-    seq_len: int = field(10, "context length K")
-    attention_dropout: float = field(0.1, "dropout on attention weights")
-    residual_dropout: float = field(0.1, "dropout on residual branches")
-    embedding_dropout: float = field(0.1, "dropout on token embeddings")
-    action_head_layers: int = field(1, "layers of the Gaussian action head")
-    reward_scale: float = field(0.1, "RTG fed to the model as R * reward_scale (OSRL)")
-    cost_scale: float = field(1.0, "CTG fed to the model as C * cost_scale (OSRL)")
-    cost_transform: bool = field(True, "feed cost_offset - CTG instead of CTG (OSRL's 50 - x)")
-    cost_offset: float = field(50.0, "offset of the cost transform")
-    # optimisation
-    batch_size: int = field(2048, "windows per update")
-    update_steps: int = field(100_000, "gradient updates")
-    lr: float = field(1e-4, "AdamW learning rate")
-    weight_decay: float = field(1e-4, "AdamW weight decay")
-    warmup_steps: int = field(500, "linear learning-rate warmup")
-    lr_schedule: Literal["constant", "cosine"] = field(
-        "constant",
-        "after the warmup: constant (OSRL, Table 5), or cosine decay to lr / 10 at the last "
-        "update (a deviation, to damp the policy's swings between evaluations at CPU budgets)",
-    )
-    clip_grad: float = field(0.25, "gradient-norm clip")
-    loss_cost_weight: float = field(0.02, "weight of the auxiliary cost-classification loss")
-    init_temperature: float = field(0.1, "initial entropy temperature")
-    sample_weights: Literal["cost_linear", "cost_inverse", "none"] = field(
-        "cost_linear", "trajectory sampling weights (OSRL: max(0, 70 - C))"
-    )
-    window: Literal["osrl", "full"] = field("osrl", "osrl: any start, right-padded; full: no pads")
-    # critics (cqdt / qdt)
-    critics: Literal["cpq", "bcq-lag", "bear-lag"] = field(
-        "cpq",
-        "value functions of the relabeling: cpq (CQDT), or the Lagrangian baselines' critics"
-        " (bcq-lag: BCQL-CDT, bear-lag: BEARL-CDT), trained with the mlp_* options",
-    )
-    cpq_preset: str = field("paper", "CPQ preset for the critics (cqdt.critics)")
-    kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
-    critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")
-    critics_dir: str = field("", "reuse critics trained before (a train_cpq run dir)")
-    # the MLP baselines (bc-all, bc-safe, bcq-lag, bear-lag, coptidice; OSRL's defaults)
-    mlp_batch_size: int = field(512, "transitions per update of the MLP baselines (OSRL: 512)")
-    mlp_hidden: tuple[int, ...] = field((256, 256), "hidden widths of the baselines' networks")
-    mlp_vae_hidden: int = field(400, "width of bcq-lag's and bear-lag's behaviour VAE")
-    mlp_lr: float | None = field(
-        None,
-        "learning rate of every baseline network; None: the algorithm's OSRL value "
-        "(bc, bcq-lag, bear-lag 1e-3; coptidice 1e-4)",
-    )
-    gamma: float = field(0.99, "discount of the baselines' critics (and their cost threshold)")
-    pid: tuple[float, ...] = field(
-        (0.1, 0.003, 0.001), "PID gains (KP, KI, KD) of bcq-lag's and bear-lag's multiplier"
-    )
-    # evaluation and bookkeeping
-    eval_every: int = field(2500, "updates between evaluations (0: only at the end)")
-    eval_episodes: int = field(10, "episodes per target during training")
-    eval_envs: int = field(10, "envs rolled out together (one model call serves all)")
-    target_return: float | None = field(None, "evaluation target return; None: the task's")
-    eval_kappas: tuple[float, ...] = field(
-        (), "evaluation cost limits, each also the target cost; empty: the task's (10 20 40)"
-    )
-    eval_targets: Literal["kappas", "zeroshot", "robust"] = field(
-        "kappas",
-        "kappas: (R*, κ) per eval limit; zeroshot / robust: Table 7's (return, cost) pairs"
-        " of the task, cost normalized by the target cost",
-    )
-    labels: tuple[str, ...] = field(
-        (),
-        "key=value labels copied into eval.json (a sweep's axes); never change results",
-        speed_only=True,
-    )
-    checkpoint_every: int = field(1000, "updates between checkpoints")
-    log_every: int = field(100, "updates between metric rows")
-    compile: bool = field(False, "torch.compile the training step")
-    bf16: Literal["auto", "on", "off"] = field("auto", "bf16 autocast (auto: CPU with bf16)")
-    num_threads: int = field(0, "torch threads (0: leave torch's default)")
-    keep_freed_memory: bool = field(
-        True,
-        "CPU: glibc keeps freed blocks for reuse, so steps do not fault (process-wide)",
-        speed_only=True,
-    )
+    relabel: RelabelConfig = dataclasses.field(default_factory=RelabelConfig)
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
+    baselines: BaselineConfig = dataclasses.field(default_factory=BaselineConfig)
+    eval: EvalConfig = dataclasses.field(default_factory=EvalConfig)
+    runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
+
+    def flat(self) -> dict[str, Any]:
+        """Every field by its flat name (`cqdt.config.flatten`)."""
+        return flatten(self)
+
+    def replace(self, **values: Any) -> TrainConfig:
+        """This config with fields set by flat name (`cfg.replace(lr=3e-4)` sets
+        `optim.lr`); an unknown name is a ConfigError."""
+        return replace_flat(self, values)
+
+    @classmethod
+    def from_flat(cls, values: Mapping[str, Any]) -> TrainConfig:
+        """The config with these flat field values over the defaults."""
+        return from_flat(cls, values)
+
+    def model_kwargs(self, state_dim: int, action_dim: int, episode_len: int) -> dict[str, Any]:
+        """`CDT(**kwargs)` for this run on a task of these dimensions: the model part, the
+        task's sizes and whether the algorithm reads the CTG. A checkpoint stores exactly
+        this dict, so a policy loads without its config."""
+        return {
+            "state_dim": state_dim,
+            "action_dim": action_dim,
+            "episode_len": episode_len,
+            **dataclasses.asdict(self.model),
+            "condition_on_cost": self.algo not in COST_BLIND,
+        }
 
 
-#: TrainConfig's fields by the part of a run they set, as data: the CLI's help groups its
-#: options by part, `part()` reads one, and `model_kwargs` is the model part. Every field
-#: is in exactly one part (a test). The config stays flat where it is stored (config.json,
-#: CLI flags, sweep overrides), so every saved run still loads.
+#: TrainConfig's fields by the part of a run they set: the run's own, then each part's. The
+#: CLI's help groups its options by part; every field is in exactly one part (a test).
 PARTS: dict[str, tuple[str, ...]] = {
-    "run": ("task", "dataset", "algo", "preset", "out", "seed", "device"),
-    "relabel": (
-        "pf",
-        "pf_method",
-        "separate",
-        "keep_unchanged",
-        "critics",
-        "cpq_preset",
-        "kappas",
-        "critic_units",
-        "critics_dir",
-    ),
-    "model": (
-        "seq_len",
-        "embedding_dim",
-        "num_layers",
-        "num_heads",
-        "attention_dropout",
-        "residual_dropout",
-        "embedding_dropout",
-        "action_head_layers",
-        "reward_scale",
-        "cost_scale",
-        "cost_transform",
-        "cost_offset",
-    ),
-    "optim": (
-        "batch_size",
-        "update_steps",
-        "lr",
-        "weight_decay",
-        "warmup_steps",
-        "lr_schedule",
-        "clip_grad",
-        "loss_cost_weight",
-        "init_temperature",
-        "sample_weights",
-        "window",
-    ),
-    "baselines": ("mlp_batch_size", "mlp_hidden", "mlp_vae_hidden", "mlp_lr", "gamma", "pid"),
-    "eval": (
-        "eval_every",
-        "eval_episodes",
-        "eval_envs",
-        "target_return",
-        "eval_kappas",
-        "eval_targets",
-        "labels",
-    ),
-    "runtime": (
-        "checkpoint_every",
-        "log_every",
-        "compile",
-        "bf16",
-        "num_threads",
-        "keep_freed_memory",
-    ),
+    "run": tuple(name for name, (where, _, _) in flat_fields(TrainConfig).items() if where is None),
+    **{
+        name: tuple(f.name for f in dataclasses.fields(tp))
+        for name, tp in part_types(TrainConfig).items()
+    },
 }
-
-
-def part(cfg: TrainConfig, name: str) -> dict[str, Any]:
-    """The fields of one part of `cfg` (a key of `PARTS`), as a dict."""
-    if name not in PARTS:
-        raise ConfigError(f"unknown TrainConfig part {name!r}; choose from {sorted(PARTS)}")
-    return {field_name: getattr(cfg, field_name) for field_name in PARTS[name]}
-
-
-def model_kwargs(
-    cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int
-) -> dict[str, Any]:
-    """The keyword arguments of `CDT(**kwargs)` for a run of `cfg` on a task with these
-    dimensions; a checkpoint stores exactly this dict, so a policy loads without the config."""
-    return {
-        "state_dim": state_dim,
-        "action_dim": action_dim,
-        "episode_len": episode_len,
-        **part(cfg, "model"),
-        "condition_on_cost": cfg.algo not in COST_BLIND,
-    }
 
 
 #: Trained by `cqdt.algos`, not by the CDT trainer: Table 1's baselines (one policy per κ)
@@ -322,10 +210,7 @@ PRESETS: dict[str, dict[str, object]] = {
 
 
 def preset(name: str, **overrides: object) -> TrainConfig:
-    """The `TrainConfig` of preset `name`, with `overrides` applied on top."""
-    values = {**resolve_preset(PRESETS, name, "TrainConfig"), **overrides, "preset": name}
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = set(values) - names
-    if unknown:
-        raise ConfigError(f"unknown TrainConfig fields {sorted(unknown)}")
-    return TrainConfig(**values)
+    """The `TrainConfig` of preset `name`, with `overrides` (flat field names) on top."""
+    return TrainConfig.from_flat(
+        {**resolve_preset(PRESETS, name, "TrainConfig"), **overrides, "preset": name}
+    )

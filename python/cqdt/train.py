@@ -21,7 +21,7 @@ from tqdm.auto import tqdm
 
 from cqdt import tuning
 from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
-from cqdt.config import load_config, result_fields, save_config, to_dict
+from cqdt.config import load_config, result_fields, save_config
 from cqdt.data.tasks import TaskSpec
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
 from cqdt.evaluate import default_target_return, evaluate_targets
@@ -29,9 +29,9 @@ from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
 from cqdt.pipeline import TrainingData, make_sampler, prepare
-from cqdt.presets import BASELINES, TrainConfig, model_kwargs
+from cqdt.presets import BASELINES, TrainConfig
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
-from cqdt.train_loop import BATCH_KEYS, CDTTrainer, batch_to_tensors, build_model
+from cqdt.train_loop import BATCH_KEYS, CDTTrainer, batch_to_tensors
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,7 @@ CONFIG = "config.json"
 
 def validate(cfg: TrainConfig) -> None:
     """Raise ConfigError naming the first field that cannot work."""
+    values = cfg.flat()  # the names the messages use, whatever part they are in
     for name in (
         "batch_size",
         "seq_len",
@@ -52,44 +53,47 @@ def validate(cfg: TrainConfig) -> None:
         "eval_episodes",
         "eval_envs",
     ):
-        if getattr(cfg, name) < 1:
-            raise ConfigError(f"TrainConfig.{name} must be >= 1, got {getattr(cfg, name)}")
-    if cfg.update_steps < 0 or cfg.eval_every < 0:
+        if values[name] < 1:
+            raise ConfigError(f"TrainConfig.{name} must be >= 1, got {values[name]}")
+    if cfg.optim.update_steps < 0 or cfg.eval.eval_every < 0:
         raise ConfigError("TrainConfig.update_steps and eval_every must be >= 0")
-    if cfg.embedding_dim % cfg.num_heads:
+    model = cfg.model
+    if model.embedding_dim % model.num_heads:
         raise ConfigError(
-            f"embedding_dim {cfg.embedding_dim} is not divisible by num_heads {cfg.num_heads}"
+            f"embedding_dim {model.embedding_dim} is not divisible by num_heads {model.num_heads}"
         )
     for name in ("lr", "init_temperature", "clip_grad"):
-        value = getattr(cfg, name)
+        value = values[name]
         if not (math.isfinite(value) and value > 0):  # NaN fails both tests
             raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {value}")
-    if cfg.target_return is not None and not math.isfinite(cfg.target_return):
-        raise ConfigError(f"TrainConfig.target_return must be finite, got {cfg.target_return}")
-    if not all(math.isfinite(k) and k >= 0 for k in cfg.eval_kappas):
-        raise ConfigError(f"TrainConfig.eval_kappas must be finite and >= 0, got {cfg.eval_kappas}")
-    parse_labels(cfg.labels)
-    if cfg.algo in BASELINES and cfg.eval_targets != "kappas":
+    ev = cfg.eval
+    if ev.target_return is not None and not math.isfinite(ev.target_return):
+        raise ConfigError(f"TrainConfig.target_return must be finite, got {ev.target_return}")
+    if not all(math.isfinite(k) and k >= 0 for k in ev.eval_kappas):
+        raise ConfigError(f"TrainConfig.eval_kappas must be finite and >= 0, got {ev.eval_kappas}")
+    parse_labels(ev.labels)
+    if cfg.algo in BASELINES and ev.eval_targets != "kappas":
         raise ConfigError(
             f"--algo {cfg.algo} reads no target (return, cost), so only --eval-targets "
             "kappas applies; zero-shot and robustness sweeps are for cdt / cqdt / qdt"
         )
+    mlp = cfg.baselines
     if (
-        cfg.mlp_batch_size < 1
-        or cfg.mlp_vae_hidden < 1
-        or not cfg.mlp_hidden
-        or min(cfg.mlp_hidden) < 1
+        mlp.mlp_batch_size < 1
+        or mlp.mlp_vae_hidden < 1
+        or not mlp.mlp_hidden
+        or min(mlp.mlp_hidden) < 1
     ):
         raise ConfigError(
             "TrainConfig.mlp_batch_size, mlp_vae_hidden and mlp_hidden must be >= 1, got "
-            f"{cfg.mlp_batch_size}, {cfg.mlp_vae_hidden}, {cfg.mlp_hidden}"
+            f"{mlp.mlp_batch_size}, {mlp.mlp_vae_hidden}, {mlp.mlp_hidden}"
         )
-    if cfg.mlp_lr is not None and not (math.isfinite(cfg.mlp_lr) and cfg.mlp_lr > 0):
-        raise ConfigError(f"TrainConfig.mlp_lr must be finite and > 0, got {cfg.mlp_lr}")
-    if not (math.isfinite(cfg.gamma) and 0 < cfg.gamma < 1):
-        raise ConfigError(f"TrainConfig.gamma must be in (0, 1), got {cfg.gamma}")
-    if len(cfg.pid) != 3 or not all(math.isfinite(g) and g >= 0 for g in cfg.pid):
-        raise ConfigError(f"TrainConfig.pid must be 3 finite gains >= 0, got {cfg.pid}")
+    if mlp.mlp_lr is not None and not (math.isfinite(mlp.mlp_lr) and mlp.mlp_lr > 0):
+        raise ConfigError(f"TrainConfig.mlp_lr must be finite and > 0, got {mlp.mlp_lr}")
+    if not (math.isfinite(mlp.gamma) and 0 < mlp.gamma < 1):
+        raise ConfigError(f"TrainConfig.gamma must be in (0, 1), got {mlp.gamma}")
+    if len(mlp.pid) != 3 or not all(math.isfinite(g) and g >= 0 for g in mlp.pid):
+        raise ConfigError(f"TrainConfig.pid must be 3 finite gains >= 0, got {mlp.pid}")
 
 
 def parse_labels(labels: tuple[str, ...]) -> dict[str, str]:
@@ -111,7 +115,8 @@ DATA_KEY = "dataset.json"
 
 
 def comparable_config(values: dict[str, Any]) -> dict[str, Any]:
-    """The fields of a config (as a dict) that a resume must find unchanged."""
+    """The fields of a config (in flat form, `TrainConfig.flat`) that a resume must find
+    unchanged; flat, so a run saved before the parts were nested compares the same."""
     out = {k: v for k, v in result_fields(TrainConfig, values).items() if k not in LOCATION_FIELDS}
     if out.get("critics_dir"):
         out["critics_dir"] = str(Path(out["critics_dir"]).resolve())
@@ -132,8 +137,8 @@ def _check_same_dataset_path(cfg: TrainConfig, out: Path) -> None:
 
 
 def _check_same_config(cfg: TrainConfig, out: Path) -> None:
-    saved = comparable_config(to_dict(load_config(TrainConfig, out / CONFIG)))
-    current = comparable_config(to_dict(cfg))
+    saved = comparable_config(load_config(TrainConfig, out / CONFIG).flat())
+    current = comparable_config(cfg.flat())
     if saved != current:
         diff = sorted(k for k, v in current.items() if saved.get(k) != v)
         raise ConfigError(
@@ -148,13 +153,14 @@ def evaluation_targets(cfg: TrainConfig, task: TaskSpec) -> list[tuple[float, fl
     `kappas` (the default) pairs the run's R* with each evaluation limit κ (C* = κ, the
     paper's Table 1 protocol); `zeroshot` / `robust` are Table 7's target pairs.
     """
-    if cfg.eval_targets != "kappas":
-        pairs = task.zeroshot_targets if cfg.eval_targets == "zeroshot" else task.robust_targets
+    ev = cfg.eval
+    if ev.eval_targets != "kappas":
+        pairs = task.zeroshot_targets if ev.eval_targets == "zeroshot" else task.robust_targets
         if not pairs:
-            raise ConfigError(f"{task.name} has no {cfg.eval_targets} targets (Table 7)")
+            raise ConfigError(f"{task.name} has no {ev.eval_targets} targets (Table 7)")
         return [(float(r), float(c)) for r, c in pairs]
-    r_star = cfg.target_return if cfg.target_return is not None else default_target_return(task)
-    return [(float(r_star), float(k)) for k in (cfg.eval_kappas or task.eval_kappas)]
+    r_star = ev.target_return if ev.target_return is not None else default_target_return(task)
+    return [(float(r_star), float(k)) for k in (ev.eval_kappas or task.eval_kappas)]
 
 
 def run_eval(
@@ -167,7 +173,7 @@ def run_eval(
         evaluation_targets(cfg, data.task),
         episodes=episodes,
         seed=cfg.seed + 10_000,
-        num_envs=cfg.eval_envs,
+        num_envs=cfg.eval.eval_envs,
         device=device,
     )
 
@@ -192,9 +198,9 @@ def final_step(cfg: TrainConfig) -> int:
     if cfg.algo == "cpq":
         from cqdt.pipeline import cpq_config
 
-        cpq = cpq_config(cfg.cpq_preset)
+        cpq = cpq_config(cfg.relabel.cpq_preset)
         return int(cpq.vae_steps + cpq.update_steps)
-    return cfg.update_steps
+    return cfg.optim.update_steps
 
 
 def resume_check(cfg: TrainConfig, out: Path) -> str | None:
@@ -210,9 +216,9 @@ def resume_check(cfg: TrainConfig, out: Path) -> str | None:
 
 
 def claim_run(cfg: TrainConfig, out: Path, data_hash: str) -> None:
-    """Write config.json and the data key. Only a run that really started claims its
-    folder: a start that failed on bad input must not make the corrected retry look like a
-    "different config"."""
+    """Write config.json (nested, as `to_dict` lays it out) and the data key. Only a run
+    that really started claims its folder: a start that failed on bad input must not make
+    the corrected retry look like a "different config"."""
     save_config(cfg, out / CONFIG)
     path = cfg.dataset and str(Path(cfg.dataset).resolve())
     atomic_write_text(out / DATA_KEY, json.dumps({"content_hash": data_hash, "path": path}) + "\n")
@@ -228,8 +234,8 @@ def write_eval(
         "preset": cfg.preset,
         "algo": cfg.algo,
         "seed": cfg.seed,
-        "eval_targets": cfg.eval_targets,
-        "labels": parse_labels(cfg.labels),
+        "eval_targets": cfg.eval.eval_targets,
+        "labels": parse_labels(cfg.eval.labels),
         "step": step,
         "numeric_path": numeric_path(),  # what decided this run's rounding
         "results": rows,
@@ -259,7 +265,8 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
     claim_run(cfg, out, data.data_hash)
     atomic_write_text(out / "relabel_stats.json", json.dumps(data.stats, indent=2, default=str))
     seed_everything(cfg.seed)  # the model init must not depend on what the critics consumed
-    model = build_model(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)
+    kwargs = cfg.model_kwargs(data.task.obs_dim, data.task.act_dim, data.task.episode_len)
+    model = CDT(**kwargs)
     trainer = CDTTrainer(model, cfg, device)
     ckpt = out / CHECKPOINT
     if ckpt.exists():
@@ -267,16 +274,16 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
         trainer.load_state_dict(payload["trainer"])
         set_rng_state(payload["rng"])
         log.info("resumed %s at step %d", out, trainer.step_count)
-    if trainer.step_count > cfg.update_steps:
+    opt, rt = cfg.optim, cfg.runtime
+    if trainer.step_count > opt.update_steps:
         raise CheckpointError(f"{ckpt}: step {trainer.step_count} > update_steps")
-    every = cfg.checkpoint_every
+    every = rt.checkpoint_every
     sampler = make_sampler(data, cfg, cfg.seed)
     if ckpt.exists():
         sampler.load_state_dict(payload["extra"]["sampler"])
-    kwargs = model_kwargs(cfg, data.task.obs_dim, data.task.act_dim, data.task.episode_len)
     meta = {"model_kwargs": kwargs, "task": data.task.name}
     bar = tqdm(
-        total=cfg.update_steps,
+        total=opt.update_steps,
         initial=trainer.step_count,
         disable=quiet,
         desc=f"train {cfg.algo}",
@@ -284,26 +291,26 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
     )
     # One set of batch buffers for the whole run: each step has finished with its batch (on
     # CPU the tensors alias these arrays) before the next one is gathered into them.
-    buffers = sampler.buffers(cfg.batch_size, keys=BATCH_KEYS)  # only what the loss reads
+    buffers = sampler.buffers(opt.batch_size, keys=BATCH_KEYS)  # only what the loss reads
     with MetricsLogger(out) as metrics:
-        while trainer.step_count < cfg.update_steps:
+        while trainer.step_count < opt.update_steps:
             try:
-                batch = sampler.sample(cfg.batch_size, out=buffers)
+                batch = sampler.sample(opt.batch_size, out=buffers)
                 stats = trainer.step(batch_to_tensors(batch, device))
             except NonFiniteError as err:
                 raise NonFiniteError(f"{err}; {_last_good(ckpt)}") from None
             done = trainer.step_count
             bar.update(1)
-            if done % cfg.log_every == 0 or done == cfg.update_steps:
+            if done % rt.log_every == 0 or done == opt.update_steps:
                 values = {k: float(v) for k, v in stats.items()}
                 values["train/lr"] = float(trainer.sched.get_last_lr()[0])
                 metrics.log(done, values)
                 bar.set_postfix(loss=f"{values['train/loss']:.3f}")
-            if cfg.eval_every and done % cfg.eval_every == 0 and done < cfg.update_steps:
+            if cfg.eval.eval_every and done % cfg.eval.eval_every == 0 and done < opt.update_steps:
                 metrics.log(
-                    done, _eval_metrics(run_eval(model, cfg, data, device, cfg.eval_episodes))
+                    done, _eval_metrics(run_eval(model, cfg, data, device, cfg.eval.eval_episodes))
                 )
-            if done % every == 0 or done == cfg.update_steps:
+            if done % every == 0 or done == opt.update_steps:
                 bad = [n for n, p in model.named_parameters() if not bool(p.isfinite().all())]
                 if bad:
                     raise NonFiniteError(
@@ -314,7 +321,7 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
         if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
             save_checkpoint(ckpt, trainer.state_dict(), sampler=sampler.state_dict(), **meta)
         if final_eval:
-            rows = run_eval(model, cfg, data, device, cfg.eval_episodes)
+            rows = run_eval(model, cfg, data, device, cfg.eval.eval_episodes)
             metrics.log(trainer.step_count, _eval_metrics(rows))
             write_eval(out, cfg, data.task.name, trainer.step_count, rows)
     return out
@@ -343,13 +350,13 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[CDT, TrainCon
         raise CheckpointError(f"{run / CHECKPOINT}: no model_kwargs; not a cqdt train run")
     model = CDT(**kwargs)
     model.load_state_dict(payload["trainer"]["model"])
-    done = int(payload["trainer"].get("step", cfg.update_steps))
-    if done < cfg.update_steps:  # a killed run: its checkpoint is a partial policy
+    done = int(payload["trainer"].get("step", cfg.optim.update_steps))
+    if done < cfg.optim.update_steps:  # a killed run: its checkpoint is a partial policy
         log.warning(
             "%s is unfinished: its policy has %d of %d updates (rerun its train command "
             "to finish it)",
             run,
             done,
-            cfg.update_steps,
+            cfg.optim.update_steps,
         )
     return model.to(resolve_device(device)).eval(), cfg

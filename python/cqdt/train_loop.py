@@ -20,15 +20,10 @@ from torch import Tensor
 
 from cqdt.errors import NonFiniteError
 from cqdt.models.cdt import CDT, gaussian_terms
-from cqdt.presets import TrainConfig, model_kwargs
+from cqdt.presets import TrainConfig
 from cqdt.runtime import cpu_supports_bf16
 
 BATCH_KEYS = ("states", "actions", "returns_to_go", "costs_to_go", "timesteps", "mask", "costs")
-
-
-def build_model(cfg: TrainConfig, state_dim: int, action_dim: int, episode_len: int) -> CDT:
-    """The CDT network for `cfg` (seed torch first for a reproducible init)."""
-    return CDT(**model_kwargs(cfg, state_dim, action_dim, episode_len))
 
 
 def batch_to_tensors(batch: dict[str, np.ndarray], device: torch.device) -> dict[str, Tensor]:
@@ -71,7 +66,8 @@ def cdt_loss(
 
 
 def _adamw(params: Any, cfg: TrainConfig, device: torch.device) -> torch.optim.AdamW:
-    kwargs: dict[str, Any] = {"lr": cfg.lr, "weight_decay": cfg.weight_decay, "betas": (0.9, 0.999)}
+    opt = cfg.optim
+    kwargs: dict[str, Any] = {"lr": opt.lr, "weight_decay": opt.weight_decay, "betas": (0.9, 0.999)}
     try:
         return torch.optim.AdamW(params, fused=True, **kwargs)
     except (RuntimeError, TypeError, ValueError):  # build or device without a fused kernel
@@ -84,23 +80,24 @@ def use_bf16(cfg: TrainConfig, device: torch.device) -> bool:
     `auto` is CUDA, or a CPU with native bf16 and a model at least 128 wide: below that the
     casts cost more than the matmuls save (measured 2x slower at width 64).
     """
-    if cfg.bf16 == "auto":
+    if cfg.runtime.bf16 == "auto":
         if device.type == "cuda":
             return True
-        return device.type == "cpu" and cpu_supports_bf16() and cfg.embedding_dim >= 128
-    return cfg.bf16 == "on"
+        return device.type == "cpu" and cpu_supports_bf16() and cfg.model.embedding_dim >= 128
+    return cfg.runtime.bf16 == "on"
 
 
 def lr_factor(cfg: TrainConfig) -> Callable[[int], float]:
-    """The learning rate of update `s + 1` over `cfg.lr`: a linear warmup, then
-    `cfg.lr_schedule` (constant, or a cosine from 1 down to 0.1 at `cfg.update_steps`)."""
-    warmup = max(1, cfg.warmup_steps)
-    decay_steps = max(1, cfg.update_steps - warmup)
+    """The learning rate of update `s + 1` over `optim.lr`: a linear warmup, then
+    `optim.lr_schedule` (constant, or a cosine from 1 down to 0.1 at `optim.update_steps`)."""
+    opt = cfg.optim
+    warmup = max(1, opt.warmup_steps)
+    decay_steps = max(1, opt.update_steps - warmup)
 
     def factor(s: int) -> float:
         if s + 1 < warmup:
             return (s + 1) / warmup
-        if cfg.lr_schedule == "constant":
+        if opt.lr_schedule == "constant":
             return 1.0
         progress = min(1.0, (s + 1 - warmup) / decay_steps)
         return 0.1 + 0.45 * (1.0 + math.cos(math.pi * progress))
@@ -119,13 +116,15 @@ class CDTTrainer:
         self.sched = torch.optim.lr_scheduler.LambdaLR(self.optim, lr_factor(cfg))
         # The temperature is not a model parameter: OSRL keeps it (and its Adam) apart.
         self.log_temperature = torch.tensor(
-            math.log(cfg.init_temperature), device=device, requires_grad=True
+            math.log(cfg.optim.init_temperature), device=device, requires_grad=True
         )
-        self.temp_optim = torch.optim.Adam([self.log_temperature], lr=cfg.lr, betas=(0.9, 0.999))
+        self.temp_optim = torch.optim.Adam(
+            [self.log_temperature], lr=cfg.optim.lr, betas=(0.9, 0.999)
+        )
         self.target_entropy = -float(model.action_dim)
         self.bf16 = use_bf16(cfg, device)
         self._loss: Callable[..., tuple[Tensor, Tensor, Tensor, Tensor]] = cdt_loss
-        if cfg.compile:
+        if cfg.runtime.compile:
             self._loss = torch.compile(cdt_loss, dynamic=False)
         self.step_count = 0
 
@@ -139,10 +138,14 @@ class CDTTrainer:
         self.model.train()
         alpha = self.log_temperature.detach().exp()
         with self._autocast():
-            loss, ll, ent, acc = self._loss(self.model, batch, alpha, self.cfg.loss_cost_weight)
+            loss, ll, ent, acc = self._loss(
+                self.model, batch, alpha, self.cfg.optim.loss_cost_weight
+            )
         self.optim.zero_grad(set_to_none=True)
         loss.backward()  # type: ignore[no-untyped-call]
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip_grad)
+        grad_norm = torch.nn.utils.clip_grad_norm_(
+            self.model.parameters(), self.cfg.optim.clip_grad
+        )
         # One sync per step, before anything is updated: a NaN stops the run where it starts.
         if not bool(torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)):
             loss_value = float(loss.detach())

@@ -16,6 +16,7 @@ import dataclasses
 from typing import Any
 
 from cqdt import runtime
+from cqdt.config import flatten
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,11 +30,13 @@ class Runtime:
 
     @classmethod
     def of(cls, cfg: Any, device: str | None = None) -> Runtime:
-        """The settings a config names (fields it lacks keep their defaults)."""
+        """The settings a config (a dataclass, flat or nested) names; fields it lacks keep
+        their defaults."""
+        values = flatten(cfg)
         return cls(
-            device=str(device if device is not None else getattr(cfg, "device", "auto")),
-            num_threads=int(getattr(cfg, "num_threads", 0)),
-            keep_freed_memory=bool(getattr(cfg, "keep_freed_memory", True)),
+            device=str(device if device is not None else values.get("device", "auto")),
+            num_threads=int(values.get("num_threads", 0)),
+            keep_freed_memory=bool(values.get("keep_freed_memory", True)),
         )
 
 

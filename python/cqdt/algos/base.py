@@ -113,10 +113,11 @@ class Baseline(nn.Module):
         self.kappas = tuple(float(k) for k in kappas) if self.per_kappa else (0.0,)
         self.m, self.obs_dim, self.act_dim = len(self.kappas), obs_dim, act_dim
         self.max_action = 1.0  # every bullet task's (and the toy's) action bound
-        self.gamma, self.hidden = cfg.gamma, tuple(cfg.mlp_hidden)
+        self.gamma, self.hidden = cfg.baselines.gamma, tuple(cfg.baselines.mlp_hidden)
         # OSRL's threshold for the Lagrangian baselines: κ(1−γ^T)/((1−γ)T), no 1.5 factor.
         thres = [
-            discounted_threshold(k, cfg.gamma, episode_len) * cfg.cost_scale for k in self.kappas
+            discounted_threshold(k, cfg.baselines.gamma, episode_len) * cfg.model.cost_scale
+            for k in self.kappas
         ]
         self.register_buffer("qc_thres", torch.tensor(thres, dtype=torch.float32))
         self._opt: dict[str, torch.optim.Optimizer] | None = None
@@ -154,8 +155,8 @@ class Baseline(nn.Module):
 
 
 def lr_of(cfg: TrainConfig, osrl_default: float) -> float:
-    """`cfg.mlp_lr`, or the algorithm's own OSRL learning rate when it is None."""
-    return float(cfg.mlp_lr) if cfg.mlp_lr is not None else osrl_default
+    """`cfg.baselines.mlp_lr`, or the algorithm's own OSRL learning rate when it is None."""
+    return float(cfg.baselines.mlp_lr) if cfg.baselines.mlp_lr is not None else osrl_default
 
 
 def adam(params: Any, lr: float) -> torch.optim.Adam:

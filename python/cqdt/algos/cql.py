@@ -57,8 +57,8 @@ class CQL(Baseline):
         self.critic_targ = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_temp = torch.nn.Parameter(torch.zeros(1))
         self.lrs = (
-            (cfg.mlp_lr, cfg.mlp_lr, cfg.mlp_lr)
-            if cfg.mlp_lr is not None
+            (cfg.baselines.mlp_lr, cfg.baselines.mlp_lr, cfg.baselines.mlp_lr)
+            if cfg.baselines.mlp_lr is not None
             else (ACTOR_LR, CRITIC_LR, TEMP_LR)
         )
 

@@ -108,12 +108,12 @@ class LagrangianCritics:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Q_r(s_t, a_t), Q_c(s_t, a_t) for every step and κ in RTG/CTG units, [m, N]."""
         arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
-        f_r = _factor(remaining, self.cfg.gamma, runs_past_end=False)
-        f_c = _factor(remaining, self.cfg.gamma, runs_past_end=True)
+        f_r = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=False)
+        f_c = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=True)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"])
         return (
-            to_rtg_units(q_r, scale=self.cfg.reward_scale, units=units, factor=f_r),
-            to_rtg_units(q_c, scale=self.cfg.cost_scale, units=units, factor=f_c),
+            to_rtg_units(q_r, scale=self.cfg.model.reward_scale, units=units, factor=f_r),
+            to_rtg_units(q_c, scale=self.cfg.model.cost_scale, units=units, factor=f_c),
         )
 
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -168,9 +168,9 @@ class CQLValues:
     ) -> tuple[np.ndarray, np.ndarray]:
         """(V(s_t) [1, N] in RTG units, zeros [1, N])."""
         arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
-        factor = _factor(remaining, self.cfg.gamma, runs_past_end=False)
+        factor = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=False)
         v = self.raw_v(arrays["observations"])[None]
-        q_r = to_rtg_units(v, scale=self.cfg.reward_scale, units=units, factor=factor)
+        q_r = to_rtg_units(v, scale=self.cfg.model.reward_scale, units=units, factor=factor)
         return q_r, np.zeros_like(q_r)
 
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:

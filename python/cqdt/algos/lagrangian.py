@@ -43,7 +43,9 @@ class LagrangianActorCritic(Baseline):
 
     def build(self, cfg: TrainConfig, table: TransitionTable) -> None:
         m, obs_dim, act_dim, hidden = self.m, self.obs_dim, self.act_dim, self.hidden
-        self.vae = CVAE(obs_dim, act_dim, cfg.mlp_vae_hidden, 2 * act_dim, self.max_action)
+        self.vae = CVAE(
+            obs_dim, act_dim, cfg.baselines.mlp_vae_hidden, 2 * act_dim, self.max_action
+        )
         self.actor = self.make_actor()
         self.critic_r = EnsembleCritic(m, 2 * NUM_Q, obs_dim, act_dim, hidden)
         self.critic_c = EnsembleCritic(m, 2 * NUM_Q, obs_dim, act_dim, hidden)
@@ -52,7 +54,7 @@ class LagrangianActorCritic(Baseline):
         self.actor_targ = copy.deepcopy(self.actor).requires_grad_(False)
         self.critic_r_targ = copy.deepcopy(self.critic_r).requires_grad_(False)
         self.critic_c_targ = copy.deepcopy(self.critic_c).requires_grad_(False)
-        self.pid = PIDLagrangian(m, cfg.pid)
+        self.pid = PIDLagrangian(m, cfg.baselines.pid)
         self.lr = lr_of(cfg, OSRL_LR)
 
     def make_actor(self) -> torch.nn.Module:

@@ -43,7 +43,7 @@ def train_baseline(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool
     expect_hash = resume_check(cfg, out)
     device = tuning.apply(tuning.Runtime.of(cfg))["device"]
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
-    kappas = tuple(float(k) for k in (cfg.eval_kappas or task.eval_kappas))
+    kappas = tuple(float(k) for k in (cfg.eval.eval_kappas or task.eval_kappas))
     # Only a run that really started claims its folder (bad input fails before it).
     if cfg.algo == "cpq":
         from cqdt.algos.cpq import train_cpq_policies
@@ -76,7 +76,7 @@ def _instantiate(
 ) -> tuple[Baseline, TransitionTable]:
     """`cfg.algo` for `kappas` over `dataset`, and its data table, on `device`."""
     table = TransitionTable(
-        dataset, reward_scale=cfg.reward_scale, cost_scale=cfg.cost_scale, device=device
+        dataset, reward_scale=cfg.model.reward_scale, cost_scale=cfg.model.cost_scale, device=device
     )
     algo = MLP_BASELINES[cfg.algo](
         kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
@@ -93,7 +93,7 @@ def _train_mlp(
     *,
     quiet: bool,
 ) -> int:
-    """Train (or resume) `algo` to cfg.update_steps; returns the step reached."""
+    """Train (or resume) `algo` to cfg.optim.update_steps; returns the step reached."""
     gen = torch.Generator(device=device)
     gen.manual_seed(cfg.seed)
     ckpt, step = out / CHECKPOINT, 0
@@ -110,8 +110,8 @@ def _train_mlp(
         set_rng_state(payload["rng"])
         step = int(state["step"])
         log.info("resumed %s at step %d", out, step)
-    if step > cfg.update_steps:
-        raise CheckpointError(f"{ckpt}: step {step} > update_steps {cfg.update_steps}")
+    if step > cfg.optim.update_steps:
+        raise CheckpointError(f"{ckpt}: step {step} > update_steps {cfg.optim.update_steps}")
 
     def checkpoint() -> None:
         bad = [n for n, p in algo.named_parameters() if not bool(p.isfinite().all())]
@@ -133,21 +133,21 @@ def _train_mlp(
         )
 
     bar = tqdm(
-        total=cfg.update_steps,
+        total=cfg.optim.update_steps,
         initial=step,
         disable=quiet,
         desc=f"train {cfg.algo}",
         dynamic_ncols=True,
     )
     with MetricsLogger(out) as metrics:
-        while step < cfg.update_steps:
-            stats = algo.update(algo.sample(table, gen, cfg.mlp_batch_size), gen)
+        while step < cfg.optim.update_steps:
+            stats = algo.update(algo.sample(table, gen, cfg.baselines.mlp_batch_size), gen)
             step += 1
             check_finite(stats, step, out, what=cfg.algo)
             bar.update(1)
-            if step % cfg.log_every == 0 or step == cfg.update_steps:
+            if step % cfg.runtime.log_every == 0 or step == cfg.optim.update_steps:
                 metrics.log(step, kappa_scalars(stats, algo.kappas))
-            if step % cfg.checkpoint_every == 0 or step == cfg.update_steps:
+            if step % cfg.runtime.checkpoint_every == 0 or step == cfg.optim.update_steps:
                 checkpoint()
         if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
             checkpoint()
@@ -165,7 +165,7 @@ def load_baseline(run_dir: str | Path, device: str = "cpu") -> tuple[Baseline, T
         raise ConfigError(f"{run} is a {cfg.algo} run, not an MLP baseline")
     payload = load_checkpoint(run / CHECKPOINT)
     task, dataset = load_dataset(cfg)
-    kappas = payload["extra"].get("kappas") or list(cfg.eval_kappas or task.eval_kappas)
+    kappas = payload["extra"].get("kappas") or list(cfg.eval.eval_kappas or task.eval_kappas)
     algo, _ = _instantiate(cfg, task, dataset, kappas, resolve_device(device))
     try:
         algo.load_state_dict(payload["trainer"]["model"])
@@ -206,10 +206,10 @@ def evaluate_policies(
         episodes, _ = rollout_policy(
             policy,
             make,
-            episodes=cfg.eval_episodes,
+            episodes=cfg.eval.eval_episodes,
             episode_len=task.episode_len,
             seed=cfg.seed + 10_000,
-            num_envs=cfg.eval_envs,
+            num_envs=cfg.eval.eval_envs,
         )
         rows.append(
             {

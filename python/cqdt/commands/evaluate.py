@@ -60,8 +60,8 @@ def main(args: argparse.Namespace) -> int:
         r_star = args.target_return
         if r_star is None:
             r_star = (
-                cfg.target_return
-                if cfg.target_return is not None
+                cfg.eval.target_return
+                if cfg.eval.target_return is not None
                 else (default_target_return(task))
             )
         costs = list(task.cost_sweep[1]) if args.sweep else list(args.kappas or task.eval_kappas)

@@ -83,9 +83,9 @@ def _run_part(name: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
             model,
             task,
             [(r_star, c) for c in sorted({*sweep, *task.eval_kappas})],
-            episodes=cfg.eval_episodes,
+            episodes=cfg.eval.eval_episodes,
             seed=cfg.seed + 20_000,
-            num_envs=cfg.eval_envs,
+            num_envs=cfg.eval.eval_envs,
         )
         main = [r for r in rows if r["target_cost"] in task.eval_kappas]
         swept = [r for r in rows if r["target_cost"] in sweep]

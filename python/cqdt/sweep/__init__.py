@@ -47,7 +47,7 @@ def _parallel(runner: str, cpus_per_run: int) -> int:
 def _check_not_stale(plan: Plan) -> None:
     """A run folder holding another config (the spec changed since) is an error before any
     run starts: its finished result would otherwise stand for the new config."""
-    from cqdt.config import load_config, to_dict
+    from cqdt.config import load_config
     from cqdt.presets import TrainConfig
     from cqdt.train import CONFIG, comparable_config
 
@@ -56,7 +56,7 @@ def _check_not_stale(plan: Plan) -> None:
         saved_path = Path(job["dir"]) / CONFIG
         if not saved_path.exists():
             continue
-        saved = comparable_config(to_dict(load_config(TrainConfig, saved_path)))
+        saved = comparable_config(load_config(TrainConfig, saved_path).flat())
         wanted = comparable_config(job["config"])
         if saved != wanted:
             fields = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))

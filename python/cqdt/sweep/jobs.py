@@ -86,7 +86,7 @@ def _attempt(job: dict[str, Any]) -> None:
     if critic_algorithm(cfg) == "cpq" and not (folder / REPORT_JSON).exists():
         try:  # a diagnostic: its failure is recorded, the bank itself stays good
             write_critics_report(
-                folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval_envs
+                folder, dataset, task, seed=cfg.seed + 10_000, num_envs=cfg.eval.eval_envs
             )
         except Exception as err:
             log.warning("critics report of %s failed: %s", folder, err)

@@ -43,7 +43,9 @@ from cqdt.sweep.spec import SweepSpec
 
 log = logging.getLogger(__name__)
 
-Job = dict[str, Any]  # JSON-ready, so it crosses into a Ray worker as it is
+#: JSON-ready, so it crosses into a Ray worker as it is; its "config" is the flat form
+#: (`TrainConfig.flat`), what the stale-folder check compares with a saved config.
+Job = dict[str, Any]
 
 
 @dataclasses.dataclass
@@ -91,7 +93,7 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
     payload = {
         "data": data_hash,
         "kappas": list(critic_kappas(cfg, task)),
-        "cpq": to_dict(cpq_config(cfg.cpq_preset)),
+        "cpq": to_dict(cpq_config(cfg.relabel.cpq_preset)),
         "critics": critic_algorithm(cfg),
         "episode_len": task.episode_len,
         "seed": seed,
@@ -99,7 +101,7 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
     }
     if critic_algorithm(cfg) != "cpq":  # BCQ-L / BEAR-L / CQL critics: their own config
         baseline = baseline_critics_config(cfg, task, Path(), seed)
-        payload["cpq"] = {k: v for k, v in to_dict(baseline).items() if k not in ("out", "dataset")}
+        payload["cpq"] = {k: v for k, v in baseline.flat().items() if k not in ("out", "dataset")}
     text = json.dumps(payload, sort_keys=True, default=str)
     return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
 
@@ -123,7 +125,7 @@ def make_plan(spec: SweepSpec, out: Path) -> Plan:
     runs = []
     for run in spec.runs():
         file, data_hash = datasets[run.task, run.variant]
-        cfg = dataclasses.replace(run.config, dataset=file)
+        cfg = run.config.replace(dataset=file)
         critics_dir = ""
         if RELABEL_MODE.get(run.algo, "none") != "none":  # the baselines train their own
             seed = run.seed if spec.critics_seed is None else spec.critics_seed
@@ -136,14 +138,13 @@ def make_plan(spec: SweepSpec, out: Path) -> Plan:
                     "kind": "critics",
                     "id": folder.name,
                     "dir": critics_dir,
-                    "config": to_dict(dataclasses.replace(cfg, out=critics_dir)),
+                    "config": cfg.replace(out=critics_dir).flat(),
                     "critics_seed": seed,
                     **common,
                 },
             )
         folder = out / "runs" / run.run_id
-        cfg = dataclasses.replace(
-            cfg,
+        cfg = cfg.replace(
             out=str(folder),
             critics_dir=critics_dir,
             labels=tuple(f"{k}={v}" for k, v in run.labels.items()),
@@ -153,7 +154,7 @@ def make_plan(spec: SweepSpec, out: Path) -> Plan:
                 "kind": "train",
                 "id": run.run_id,
                 "dir": str(folder),
-                "config": to_dict(cfg),
+                "config": cfg.flat(),
                 **common,
             }
         )

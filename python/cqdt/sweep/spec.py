@@ -40,7 +40,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
-from cqdt.config import unwrap_optional
+from cqdt.config import flat_fields, unwrap_optional
 from cqdt.data.tasks import get_task
 from cqdt.data.transforms import Variant
 from cqdt.errors import ConfigError
@@ -164,12 +164,13 @@ def _unknown(section: dict[str, Any], allowed: frozenset[str], where: str) -> No
 def check_field_value(name: str, value: Any, where: str) -> Any:
     """`value` as TrainConfig field `name` holds it (lists become tuples); a ConfigError
     names `where` when the field does not exist, is the sweep's own, or has the wrong type."""
-    hints = typing.get_type_hints(TrainConfig)
-    if name not in hints:
+    fields = flat_fields(TrainConfig)  # flat names: a spec does not say which part
+    if name not in fields:
         raise ConfigError(f"{where}: {name!r} is not a TrainConfig field")
     if name in SWEEP_FIELDS:
         raise ConfigError(f"{where}: {name!r} is set by the sweep itself (use the grid)")
-    tp, optional = unwrap_optional(hints[name])
+    hint = fields[name][2]
+    tp, optional = unwrap_optional(hint)
     origin = typing.get_origin(tp)
     ok: bool
     if value is None:
@@ -184,7 +185,7 @@ def check_field_value(name: str, value: Any, where: str) -> Any:
         ok = _is(value, tp)
         value = float(value) if ok and tp is float else value
     if not ok:
-        raise ConfigError(f"{where}: {value!r} is not a valid {name} ({hints[name]})")
+        raise ConfigError(f"{where}: {value!r} is not a valid {name} ({hint})")
     return value
 
 
@@ -309,14 +310,14 @@ def _check_runs(spec: SweepSpec) -> None:
         try:
             validate(run.config)
             evaluation_targets(run.config, task)
-            if run.config.seq_len > task.episode_len:
+            if run.config.model.seq_len > task.episode_len:
                 raise ConfigError(
-                    f"seq_len {run.config.seq_len} is longer than {task.name}'s episodes "
+                    f"seq_len {run.config.model.seq_len} is longer than {task.name}'s episodes "
                     f"({task.episode_len} steps)"
                 )
             if RELABEL_MODE.get(run.algo, "none") != "none":
                 try:
-                    cpq_config(run.config.cpq_preset)
+                    cpq_config(run.config.relabel.cpq_preset)
                 except ConfigError as err:
                     raise ConfigError(f"TrainConfig.cpq_preset: {err}") from None
         except ConfigError as err:

@@ -1,0 +1,136 @@
+"""The parts of a `TrainConfig`, one frozen dataclass each (`cqdt.presets.PARTS` lists them).
+
+Why parts: the model is built from its part alone (`TrainConfig.model_kwargs`), and a reader
+of `cfg.optim.lr` knows what a field sets. Field names are unique across parts, so the flat
+names stay the interface (CLI flags, sweep overrides, preset tables, `TrainConfig.replace`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from cqdt.config import field
+
+
+@dataclasses.dataclass(frozen=True)
+class RelabelConfig:
+    """What the DT trains on: the augmentation and the critics of the relabeling."""
+
+    pf: bool = field(True, "Pareto-frontier augmentation; --no-pf is Ablation 2")
+    pf_method: Literal["auto", "paper", "osrl"] = field(
+        "auto",
+        "augmentation: paper = Algorithm 4, osrl = CDT's; auto: osrl for cdt, paper for cqdt",
+    )
+    separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
+    keep_unchanged: bool = field(
+        True, "add every relabeled copy (T ∪ {τ'} as a multiset); --no-keep-unchanged: changed only"
+    )
+    # critics (cqdt / qdt)
+    critics: Literal["cpq", "bcq-lag", "bear-lag"] = field(
+        "cpq",
+        "value functions of the relabeling: cpq (CQDT), or the Lagrangian baselines' critics"
+        " (bcq-lag: BCQL-CDT, bear-lag: BEARL-CDT), trained with the mlp_* options",
+    )
+    cpq_preset: str = field("paper", "CPQ preset for the critics (cqdt.critics)")
+    kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
+    critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")
+    critics_dir: str = field("", "reuse critics trained before (a train_cpq run dir)")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    """The CDT network (Table 5); its fields are `CDT`'s keyword arguments of the same name."""
+
+    embedding_dim: int = field(128, "transformer width")
+    num_layers: int = field(3, "transformer blocks")
+    num_heads: int = field(8, "attention heads")
+    seq_len: int = field(10, "context length K")
+    attention_dropout: float = field(0.1, "dropout on attention weights")
+    residual_dropout: float = field(0.1, "dropout on residual branches")
+    embedding_dropout: float = field(0.1, "dropout on token embeddings")
+    action_head_layers: int = field(1, "layers of the Gaussian action head")
+    reward_scale: float = field(0.1, "RTG fed to the model as R * reward_scale (OSRL)")
+    cost_scale: float = field(1.0, "CTG fed to the model as C * cost_scale (OSRL)")
+    cost_transform: bool = field(True, "feed cost_offset - CTG instead of CTG (OSRL's 50 - x)")
+    cost_offset: float = field(50.0, "offset of the cost transform")
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimConfig:
+    """The DT's optimisation: batches, AdamW and its schedule, the loss and the sampler."""
+
+    batch_size: int = field(2048, "windows per update")
+    update_steps: int = field(100_000, "gradient updates")
+    lr: float = field(1e-4, "AdamW learning rate")
+    weight_decay: float = field(1e-4, "AdamW weight decay")
+    warmup_steps: int = field(500, "linear learning-rate warmup")
+    lr_schedule: Literal["constant", "cosine"] = field(
+        "constant",
+        "after the warmup: constant (OSRL, Table 5), or cosine decay to lr / 10 at the last "
+        "update (a deviation, to damp the policy's swings between evaluations at CPU budgets)",
+    )
+    clip_grad: float = field(0.25, "gradient-norm clip")
+    loss_cost_weight: float = field(0.02, "weight of the auxiliary cost-classification loss")
+    init_temperature: float = field(0.1, "initial entropy temperature")
+    sample_weights: Literal["cost_linear", "cost_inverse", "none"] = field(
+        "cost_linear", "trajectory sampling weights (OSRL: max(0, 70 - C))"
+    )
+    window: Literal["osrl", "full"] = field("osrl", "osrl: any start, right-padded; full: no pads")
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """The MLP baselines (bc-all, bc-safe, bcq-lag, bear-lag, coptidice; OSRL's defaults)."""
+
+    mlp_batch_size: int = field(512, "transitions per update of the MLP baselines (OSRL: 512)")
+    mlp_hidden: tuple[int, ...] = field((256, 256), "hidden widths of the baselines' networks")
+    mlp_vae_hidden: int = field(400, "width of bcq-lag's and bear-lag's behaviour VAE")
+    mlp_lr: float | None = field(
+        None,
+        "learning rate of every baseline network; None: the algorithm's OSRL value "
+        "(bc, bcq-lag, bear-lag 1e-3; coptidice 1e-4)",
+    )
+    gamma: float = field(0.99, "discount of the baselines' critics (and their cost threshold)")
+    pid: tuple[float, ...] = field(
+        (0.1, 0.003, 0.001), "PID gains (KP, KI, KD) of bcq-lag's and bear-lag's multiplier"
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation: when, how many episodes, at which targets, and the labels of eval.json."""
+
+    eval_every: int = field(2500, "updates between evaluations (0: only at the end)")
+    eval_episodes: int = field(10, "episodes per target during training")
+    eval_envs: int = field(10, "envs rolled out together (one model call serves all)")
+    target_return: float | None = field(None, "evaluation target return; None: the task's")
+    eval_kappas: tuple[float, ...] = field(
+        (), "evaluation cost limits, each also the target cost; empty: the task's (10 20 40)"
+    )
+    eval_targets: Literal["kappas", "zeroshot", "robust"] = field(
+        "kappas",
+        "kappas: (R*, κ) per eval limit; zeroshot / robust: Table 7's (return, cost) pairs"
+        " of the task, cost normalized by the target cost",
+    )
+    labels: tuple[str, ...] = field(
+        (),
+        "key=value labels copied into eval.json (a sweep's axes); never change results",
+        speed_only=True,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeConfig:
+    """Bookkeeping and speed: checkpoints, logs, compile, bf16 and the process settings."""
+
+    checkpoint_every: int = field(1000, "updates between checkpoints")
+    log_every: int = field(100, "updates between metric rows")
+    compile: bool = field(False, "torch.compile the training step")
+    bf16: Literal["auto", "on", "off"] = field("auto", "bf16 autocast (auto: CPU with bf16)")
+    num_threads: int = field(0, "torch threads (0: leave torch's default)")
+    keep_freed_memory: bool = field(
+        True,
+        "CPU: glibc keeps freed blocks for reuse, so steps do not fault (process-wide)",
+        speed_only=True,
+    )
