@@ -335,6 +335,29 @@ def test_a_changed_spec_is_refused_instead_of_keeping_stale_results(
         run_sweep(_spec(tmp_path, changed), out, runner="local", quiet=True)
 
 
+def test_run_folders_with_flat_config_json_still_resume(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Folders written while TrainConfig was flat (every sweep so far) count as done."""
+    from cqdt.config import from_dict
+    from cqdt.presets import TrainConfig
+
+    def attempt(job: dict[str, Any]) -> None:  # the flat config.json of the old layout
+        flat = from_dict(TrainConfig, job["config"]).flat()
+        Path(job["dir"], "config.json").write_text(json.dumps(flat, indent=2, sort_keys=True))
+        Path(job["dir"], "eval.json").write_text(json.dumps({"step": 120}))
+
+    monkeypatch.setattr(jobs_mod, "_attempt", attempt)
+    text = SPEC.replace('algos = ["cdt", "cqdt"]', 'algos = ["cdt"]')
+    out = tmp_path / "out"
+    assert run_sweep(_spec(tmp_path, text), out, runner="local", quiet=True)["done"] == 2
+    monkeypatch.setattr(jobs_mod, "_attempt", lambda job: pytest.fail(f"{job['id']} redone"))
+    assert run_sweep(_spec(tmp_path, text), out, runner="local", quiet=True)["done"] == 2
+    changed = text.replace("log_every = 20", "log_every = 20\nlr = 0.5")
+    with pytest.raises(ConfigError, match=r"hold results of another config.*\(lr\)"):
+        run_sweep(_spec(tmp_path, changed), out, runner="local", quiet=True)
+
+
 def test_paper_table1_beside_ours() -> None:
     from cqdt.sweep.paper import TABLE1, TASKS, paper_table1
 
