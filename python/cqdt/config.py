@@ -143,10 +143,7 @@ def replace_flat(cfg: T, values: Mapping[str, Any]) -> T:
 
 def from_flat(cls: type[T], values: Mapping[str, Any]) -> T:
     """`cls` from flat field names (defaults for the rest); unknown names: ConfigError."""
-    routed, unknown = _route(cls, values, cls.__name__, nested=False)
-    if unknown:
-        raise ConfigError(f"unknown {cls.__name__} fields {sorted(unknown)}")
-    return _assemble(cls, routed, None)
+    return replace_flat(cls(), values)
 
 
 def resolve_preset(
