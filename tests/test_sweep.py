@@ -83,7 +83,7 @@ def test_local_sweep_runs_every_point_and_trains_one_critic_bank(local_sweep: Pa
     assert len(banks) == 1  # critics_seed = 0: both CQDT seeds read one bank
     for run in RUN_IDS:
         cfg = json.loads((local_sweep / "runs" / run / "config.json").read_text())
-        assert cfg["critics_dir"] == (str(banks[0]) if "cqdt" in run else "")
+        assert cfg["relabel"]["critics_dir"] == (str(banks[0]) if "cqdt" in run else "")
         assert not (local_sweep / "runs" / run / "critics").exists()  # never trained in the run
         status = json.loads((local_sweep / "runs" / run / "sweep.json").read_text())
         assert status["state"] == "done" and status["torch_threads"] == 1
@@ -235,7 +235,9 @@ def test_grid_axes_expand_into_named_runs_with_labels() -> None:
         "seed": "0",
         "eval_targets": "kappas",
     }
-    assert all(r.config.update_steps == 120 and r.config.num_threads == 1 for r in runs)
+    assert all(
+        r.config.optim.update_steps == 120 and r.config.runtime.num_threads == 1 for r in runs
+    )
 
 
 def _eval_json(
@@ -328,6 +330,29 @@ def test_a_changed_spec_is_refused_instead_of_keeping_stale_results(
     assert run_sweep(_spec(tmp_path, text), out, runner="local", quiet=True)["done"] == 2
     # rerun from the copy the sweep keeps of its spec: same grid, nothing to do
     assert run_sweep(out / "spec.toml", out, runner="local", quiet=True)["done"] == 2
+    changed = text.replace("log_every = 20", "log_every = 20\nlr = 0.5")
+    with pytest.raises(ConfigError, match=r"hold results of another config.*\(lr\)"):
+        run_sweep(_spec(tmp_path, changed), out, runner="local", quiet=True)
+
+
+def test_run_folders_with_flat_config_json_still_resume(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Folders written while TrainConfig was flat (every sweep so far) count as done."""
+    from cqdt.config import from_dict
+    from cqdt.presets import TrainConfig
+
+    def attempt(job: dict[str, Any]) -> None:  # the flat config.json of the old layout
+        flat = from_dict(TrainConfig, job["config"]).flat()
+        Path(job["dir"], "config.json").write_text(json.dumps(flat, indent=2, sort_keys=True))
+        Path(job["dir"], "eval.json").write_text(json.dumps({"step": 120}))
+
+    monkeypatch.setattr(jobs_mod, "_attempt", attempt)
+    text = SPEC.replace('algos = ["cdt", "cqdt"]', 'algos = ["cdt"]')
+    out = tmp_path / "out"
+    assert run_sweep(_spec(tmp_path, text), out, runner="local", quiet=True)["done"] == 2
+    monkeypatch.setattr(jobs_mod, "_attempt", lambda job: pytest.fail(f"{job['id']} redone"))
+    assert run_sweep(_spec(tmp_path, text), out, runner="local", quiet=True)["done"] == 2
     changed = text.replace("log_every = 20", "log_every = 20\nlr = 0.5")
     with pytest.raises(ConfigError, match=r"hold results of another config.*\(lr\)"):
         run_sweep(_spec(tmp_path, changed), out, runner="local", quiet=True)
