@@ -59,7 +59,7 @@ def probe(
         "return_effect": return_effect,
         "cost_ratio": cost_effect / spread,
         "return_ratio": return_effect / spread,
-        "seq_len": cfg.seq_len,
+        "seq_len": cfg.model.seq_len,
     }
 
 
