@@ -15,6 +15,7 @@ from cqdt.metrics import MetricsLogger
 from cqdt.pipeline import make_sampler, prepare
 from cqdt.plots import plot_learning_curves, plot_target_sweep
 from cqdt.presets import PRESETS, TrainConfig, preset
+from cqdt.train_loop import lr_factor
 
 
 def test_cdt_pipeline_uses_osrl_pf_and_no_relabel(tmp_path: Path) -> None:
@@ -92,6 +93,24 @@ def test_paper_preset_is_table5() -> None:
     )
     assert model.attention_dropout == model.residual_dropout == model.embedding_dropout == 0.1
     assert set(PRESETS) >= {"paper", "cpu-small", "toy"}
+
+
+def test_cpu_preset_is_the_measured_recipe() -> None:
+    """The `cpu` preset is cpu-small's model and critics with the recipe of issue 14's
+    measurements: a 2-step context, O(1) tokens, uniform trajectory weights, a cosine decay
+    over 12k updates of 128 windows (docs/RESULTS.md, "The cpu preset")."""
+    cpu, small = preset("cpu"), preset("cpu-small")
+    assert cpu.preset == "cpu"
+    assert (cpu.model.embedding_dim, cpu.model.num_layers, cpu.model.num_heads) == (64, 1, 4)
+    assert (cpu.model.seq_len, cpu.model.reward_scale, cpu.model.cost_scale) == (2, 0.002, 0.02)
+    assert not cpu.model.cost_transform
+    assert (cpu.optim.batch_size, cpu.optim.update_steps, cpu.optim.lr) == (128, 12_000, 3e-4)
+    assert (cpu.optim.lr_schedule, cpu.optim.sample_weights) == ("cosine", "none")
+    assert cpu.relabel == small.relabel and cpu.baselines == small.baselines
+    assert cpu.eval.eval_every == 2000 and cpu.eval.eval_episodes == small.eval.eval_episodes
+    # the whole budget's lr schedule: warmup to 3e-4, then down to 3e-5 at the last update
+    factor = lr_factor(cpu)
+    assert factor(199) == 1.0 and factor(11_999) == pytest.approx(0.1)
 
 
 def test_cli_options_override_the_chosen_preset() -> None:

@@ -3,8 +3,10 @@
 `paper` is Table 5 of the CQDT paper (identical for the five bullet tasks; the per-task
 numbers there — state/action dims, horizon, target sweeps — come from `TaskSpec`). A 2-core
 CPU cannot run Table 5 (batch 2048 x 100k updates is days), so `cpu-small` (narrower model,
-small batch, few updates) is what the quickstart and the CarCircle tests use, and `toy` is a
-tiny model for the stitching CMDP. Every result records the preset it came from.
+small batch, few updates) is what the quickstart and the CarCircle tests use; `cpu` is the
+recipe measured to make CDT follow its target cost within about 6 min a run on one core
+(issue 14); `toy` is a tiny model for the stitching CMDP. Every result records the preset
+it came from.
 """
 
 from __future__ import annotations
@@ -68,7 +70,9 @@ class TrainConfig:
         " bc-all, bc-safe, bcq-lag, bear-lag, coptidice, cpq: Table 1's baselines as in OSRL,"
         " one policy per evaluation kappa (bc-all: one for all); cql: QDT's critic as a policy",
     )
-    preset: str = field("paper", "preset the other defaults came from (paper, cpu-small, toy)")
+    preset: str = field(
+        "paper", "preset the other defaults came from (paper, cpu, cpu-small, toy, budget)"
+    )
     out: str = field("runs/train", "output folder (config, metrics, checkpoints, plots)")
     seed: int = field(0, "seed for torch, numpy, sampler, critics and evaluation")
     device: str = field("auto", "torch device; auto picks CUDA when present")
@@ -148,6 +152,30 @@ PRESETS: dict[str, dict[str, object]] = {
         "eval_envs": 5,
         "checkpoint_every": 500,
         "log_every": 50,
+    },
+    # 2-core CPU, chosen by measurement (docs/RESULTS.md, "The cpu preset"): cpu-small's
+    # model read through a 2-step context, 12k updates of 128 windows (about 6 min on one
+    # core), and three named deviations from OSRL's CDT, each measured on CarCircle:
+    # tokens scaled to O(1) (R x 0.002, C x 0.02, no 50 - C: OSRL's embedding LayerNorm
+    # keeps little more than the sign of a large scalar), uniform trajectory weights
+    # (OSRL's max(0, 70 - C) never samples the costly trajectories, and the cost then
+    # stays flat in kappa), and a cosine decay to lr / 10 (the policy swings by tens of
+    # cost units between evaluations at a constant lr).
+    "cpu": {
+        "base": "cpu-small",
+        "seq_len": 2,
+        "reward_scale": 0.002,
+        "cost_scale": 0.02,
+        "cost_transform": False,
+        "batch_size": 128,
+        "update_steps": 12_000,
+        "warmup_steps": 200,
+        "lr": 3e-4,
+        "lr_schedule": "cosine",
+        "sample_weights": "none",
+        "eval_every": 2000,
+        "checkpoint_every": 1000,
+        "log_every": 100,
     },
     # The toy stitching CMDP: a few nodes and a horizon of a few steps.
     "toy": {

@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="paper",
         help="base config, a CPQ preset (paper, cpu-small, quickstart, toy, smoke; "
         "cqdt.critics.config.CPQ_PRESETS); single options below override it. With "
-        "--critics bcq-lag/bear-lag: a TrainConfig preset (paper, cpu-small, toy, budget)",
+        "--critics bcq-lag/bear-lag: a TrainConfig preset (paper, cpu, cpu-small, toy, budget)",
     )
     parser.add_argument(
         "--critics",
