@@ -107,13 +107,26 @@ def test_ctrl_c_says_resume_and_exits_130(tmp_path: Path) -> None:
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "cqdt.cli", *TOY_TRAIN, "--out", str(out)]
     cmd += ["--update-steps", "100000", "--checkpoint-every", "10", "--device", "cpu"]
-    proc = subprocess.Popen(cmd, env=cli_env(), stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (out / "checkpoint.pt").exists():
-        assert proc.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    # SIGINT's default disposition in the child, whoever started the suite: a shell runs a
+    # background job with SIGINT ignored, and Python then installs no Ctrl-C handler.
+    proc = subprocess.Popen(
+        cmd,
+        env=cli_env(),
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoint.pt").exists():
+            assert proc.poll() is None and time.monotonic() < deadline
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:  # a failed test must not leave a 100k-update run behind
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     assert proc.returncode == 130
     assert "Traceback" not in err
     assert (
