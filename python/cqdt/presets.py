@@ -4,9 +4,9 @@
 numbers there — state/action dims, horizon, target sweeps — come from `TaskSpec`). A 2-core
 CPU cannot run Table 5 (batch 2048 x 100k updates is days), so `cpu-small` (narrower model,
 small batch, few updates) is what the quickstart and the CarCircle tests use; `cpu` is the
-recipe measured to make CDT follow its target cost within about 6 min a run on one core
-(issue 14); `toy` is a tiny model for the stitching CMDP. Every result records the preset
-it came from.
+recipe measured to make CDT follow its target cost on CarCircle within about 6 min a run on
+one core (not yet on DroneRun: issue 14); `toy` is a tiny model for the stitching CMDP.
+Every result records the preset it came from.
 """
 
 from __future__ import annotations
@@ -155,7 +155,10 @@ PRESETS: dict[str, dict[str, object]] = {
     },
     # 2-core CPU, chosen by measurement (docs/RESULTS.md, "The cpu preset"): cpu-small's
     # model read through a 2-step context, 12k updates of 128 windows (about 6 min on one
-    # core), and three named deviations from OSRL's CDT, each measured on CarCircle:
+    # core), and three named deviations from OSRL's CDT, each measured on CarCircle, where
+    # the cost follows kappa on 5 of 5 seeds (mean 0.71 kappa). On DroneRun it fails
+    # (4 of 5 seeds unsafe): its uniform weights suit CarCircle's cost spread, not
+    # DroneRun's, where 81% of the trajectories cost more than 40 (issue 14 stays open):
     # tokens scaled to O(1) (R x 0.002, C x 0.02, no 50 - C: OSRL's embedding LayerNorm
     # keeps little more than the sign of a large scalar), uniform trajectory weights
     # (OSRL's max(0, 70 - C) never samples the costly trajectories, and the cost then
