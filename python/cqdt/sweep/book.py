@@ -29,14 +29,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from cqdt.errors import ConfigError
 from cqdt.io import atomic_write_text
 from cqdt.sweep.paper import TABLE1, TASKS
 from cqdt.sweep.report import (
     RunResult,
     _order,
+    _stats,
     by_variant,
     critics_section,
     eval_files,
@@ -69,12 +68,12 @@ def seed_table(results: Sequence[RunResult], task: str, dataset: str) -> str:
                 )
             scores[r.method][r.labels["seed"]] = r.score()
     seeds = sorted({s for by_seed in scores.values() for s in by_seed}, key=_seed_key)
-    means = {
-        m: tuple(float(np.mean(v)) for v in zip(*by_seed.values(), strict=True))
+    stats = {  # method -> ((reward mean, std), (cost mean, std)) over its seeds
+        m: tuple(_stats(v) for v in zip(*by_seed.values(), strict=True))
         for m, by_seed in scores.items()
     }
-    safe = [m for m, (_, cost) in means.items() if cost <= 1.0]
-    best = max(safe, key=lambda m: means[m][0]) if safe else None
+    safe = [m for m, (_, cost) in stats.items() if cost[0] <= 1.0]
+    best = max(safe, key=lambda m: stats[m][0][0]) if safe else None
     paper = dataset == "original" and task in TASKS
     head = ["method", *(f"seed {s}" for s in seeds), "mean ± std (reward / cost)"]
     head += ["the paper's"] if paper else []
@@ -83,10 +82,8 @@ def seed_table(results: Sequence[RunResult], task: str, dataset: str) -> str:
         by_seed = scores[method]
         cells = [method]
         cells += [_pair(*by_seed[s]) if s in by_seed else "–" for s in seeds]
-        rewards, costs = (np.asarray(v) for v in zip(*by_seed.values(), strict=True))
-        mean = (
-            f"{rewards.mean():.3f} ± {rewards.std():.3f} / {costs.mean():.2f} ± {costs.std():.2f}"
-        )
+        (r_mean, r_std), (c_mean, c_std) = stats[method]
+        mean = f"{r_mean:.3f} ± {r_std:.3f} / {c_mean:.2f} ± {c_std:.2f}"
         cells.append(f"**{mean}**" if method == best else mean)
         if paper:
             row = TABLE1.get(method)
@@ -135,6 +132,7 @@ def tables(folder: Path) -> str:
     kappa_runs = [r for r in results if r.eval_targets == "kappas"]
     keys = sorted({(r.labels["task"], r.labels["dataset"]) for r in kappa_runs})
     datasets = _order([d for _, d in keys])
+    summaries = summarize(results)
     for task in sorted({t for t, _ in keys}):
         for dataset in [d for d in datasets if (task, d) in keys]:
             title = f"{task}, dataset `{dataset}`" if len(datasets) > 1 else task
@@ -143,7 +141,7 @@ def tables(folder: Path) -> str:
         if len(datasets) > 1:
             parts.append(
                 f"**{task}, by dataset variant** (mean ± std over seeds):\n\n"
-                + by_variant(summarize(results), task)
+                + by_variant(summaries, task)
             )
     targets = target_rows(results)
     for kind, name in (("zeroshot", "Zero-shot"), ("robust", "Robustness")):
