@@ -94,6 +94,29 @@ def test_cost_linear_weights_never_draw_expensive_trajectories():
     assert (u["episode_cost"] == data.initial_costs()[39]).all()
 
 
+def test_cost_balanced_weights_give_every_cost_bin_equal_mass():
+    rng = np.random.default_rng(5)
+    d = random_dataset(rng, n_traj=60, min_len=3, max_len=3)
+    # Episode costs 0..177 in steps of 3: bins of 10 hold 3 or 4 trajectories; make one bin
+    # crowded so the weights must differ.
+    per_traj = np.arange(60) * 3.0
+    per_traj[:20] = 5.0  # 20 trajectories in bin [0, 10)
+    d["costs"] = np.repeat(per_traj / 3.0, 3)
+    data = cqdt.relabel_dataset(d, mode="none", pf_method="none")
+    w = cqdt.sampler.trajectory_weights(data, "cost_balanced")
+    c = data.initial_costs()
+    # Slow reference: one over the number of trajectories sharing the bin.
+    ref = np.array([1.0 / sum(int(x // 10) == int(y // 10) for y in c) for x in c])
+    np.testing.assert_allclose(w, ref)
+    bins = np.floor(c / 10)
+    mass = [w[bins == b].sum() for b in np.unique(bins)]
+    np.testing.assert_allclose(mass, 1.0)
+    # Drawn episodes follow: the crowded bin holds 1/n_bins of the draws, not 1/3.
+    b = cqdt.SequenceSampler(data, 3, seed=0, weights="cost_balanced").sample(20000)
+    share = (b["episode_cost"] < 10).mean()
+    assert abs(share - 1 / len(mass)) < 0.02, share
+
+
 def test_sampler_bad_options():
     _, data = _data()
     with pytest.raises(cqdt.InvalidDatasetError, match="K"):
