@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import cqdt
+from cqdt.sampler import trajectory_weights
 
 from relabel_reference import random_dataset
 
@@ -103,7 +104,7 @@ def test_cost_balanced_weights_give_every_cost_bin_equal_mass():
     per_traj[:20] = 5.0  # 20 trajectories in bin [0, 10)
     d["costs"] = np.repeat(per_traj / 3.0, 3)
     data = cqdt.relabel_dataset(d, mode="none", pf_method="none")
-    w = cqdt.sampler.trajectory_weights(data, "cost_balanced")
+    w = trajectory_weights(data, "cost_balanced")
     c = data.initial_costs()
     # Slow reference: one over the number of trajectories sharing the bin.
     ref = np.array([1.0 / sum(int(x // 10) == int(y // 10) for y in c) for x in c])
@@ -115,6 +116,14 @@ def test_cost_balanced_weights_give_every_cost_bin_equal_mass():
     b = cqdt.SequenceSampler(data, 3, seed=0, weights="cost_balanced").sample(20000)
     share = (b["episode_cost"] < 10).mean()
     assert abs(share - 1 / len(mass)) < 0.02, share
+    # Capped: the same weights below OSRL's 70, none above, and nothing dearer is drawn.
+    capped = trajectory_weights(data, "cost_balanced_capped")
+    np.testing.assert_allclose(capped, np.where(c < 70, ref, 0.0))
+    b = cqdt.SequenceSampler(data, 3, seed=0, weights="cost_balanced_capped").sample(5000)
+    assert (b["episode_cost"] < 70).all()
+    n_cheap_bins = len(np.unique(bins[c < 70]))  # [0, 10) and [60, 70) here
+    assert n_cheap_bins == 2
+    assert abs((b["episode_cost"] < 10).mean() - 1 / n_cheap_bins) < 0.03
 
 
 def test_sampler_bad_options():

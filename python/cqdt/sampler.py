@@ -18,7 +18,11 @@ from cqdt._arrays import integer, threads, vector
 from cqdt.errors import InvalidDatasetError
 from cqdt.relabeled import RelabeledDataset
 
-Weights = Literal["cost_linear", "cost_inverse", "cost_balanced"] | np.ndarray | None
+Weights = (
+    Literal["cost_linear", "cost_inverse", "cost_balanced", "cost_balanced_capped"]
+    | np.ndarray
+    | None
+)
 #: Width, in cost units, of the bins that "cost_balanced" weights equally.
 COST_BIN_WIDTH = 10.0
 #: Every array a batch can hold (the loss reads a subset: `train_loop.BATCH_KEYS`); the
@@ -44,8 +48,9 @@ def trajectory_weights(
     "cost_inverse" its 1/(C_j + 10), with C_j the trajectory's (relabeled) initial CTG.
     "cost_balanced" (a deviation) gives every bin of `COST_BIN_WIDTH` cost units the same
     mass, split evenly among its trajectories, so every cost level a target may ask for is
-    seen as often as any other, however rare it is in the data. None means uniform over
-    trajectories."""
+    seen as often as any other, however rare it is in the data; "cost_balanced_capped" does
+    the same within the support of OSRL's weights (C_j < `cost_offset`) and never draws a
+    dearer trajectory. None means uniform over trajectories."""
     if weights is None:
         return None
     if isinstance(weights, str):
@@ -54,14 +59,17 @@ def trajectory_weights(
             return np.maximum(0.0, cost_offset - c)
         if weights == "cost_inverse":
             return np.where(c > -10.0, 1.0 / np.maximum(c + 10.0, 1e-12), 0.0)
-        if weights == "cost_balanced":
+        if weights in ("cost_balanced", "cost_balanced_capped"):
             _, bin_of, count = np.unique(
                 np.floor(c / COST_BIN_WIDTH), return_inverse=True, return_counts=True
             )
-            return 1.0 / count[bin_of]
+            w_bal: np.ndarray = 1.0 / count[bin_of]
+            if weights == "cost_balanced_capped":
+                w_bal = np.where(c < cost_offset, w_bal, 0.0)
+            return w_bal
         raise InvalidDatasetError(
-            "weights: expected None, 'cost_linear', 'cost_inverse', 'cost_balanced' or an "
-            f"array, got {weights!r}"
+            "weights: expected None, 'cost_linear', 'cost_inverse', 'cost_balanced', "
+            f"'cost_balanced_capped' or an array, got {weights!r}"
         )
     w = vector("weights", weights, np.float64, data.n_traj)
     with np.errstate(over="ignore"):  # an overflowing sum is what is being checked

@@ -73,10 +73,13 @@ class OptimConfig:
     clip_grad: float = field(0.25, "gradient-norm clip")
     loss_cost_weight: float = field(0.02, "weight of the auxiliary cost-classification loss")
     init_temperature: float = field(0.1, "initial entropy temperature")
-    sample_weights: Literal["cost_linear", "cost_inverse", "cost_balanced", "none"] = field(
+    sample_weights: Literal[
+        "cost_linear", "cost_inverse", "cost_balanced", "cost_balanced_capped", "none"
+    ] = field(
         "cost_linear",
         "trajectory sampling weights: OSRL's max(0, 70 - C) or 1 / (C + 10); cost_balanced "
-        "(a deviation): equal mass per 10-unit bin of episode cost; none: uniform",
+        "(a deviation): equal mass per 10-unit bin of episode cost; cost_balanced_capped: "
+        "the same over C < 70 only (OSRL's support); none: uniform",
     )
     window: Literal["osrl", "full"] = field("osrl", "osrl: any start, right-padded; full: no pads")
 
