@@ -9,7 +9,11 @@ rollout. For each seed this trains
   hyper-parameters as ours (width, depth, heads, context, dropouts, batch, updates, lr,
   warm-up, clipping, token scales, cost transform), a plain `DataLoader` without workers;
 
-then rolls each out `--episodes` times per κ at the same (R*, κ) targets in the same
+OSRL has neither a learning-rate schedule after its warm-up nor cqdt's balanced trajectory
+weights; where the config asks for them, its trainer gets cqdt's schedule and its sampler
+cqdt's weights over its own trajectory list, so the two sides still train the same recipe.
+
+Then it rolls each out `--episodes` times per κ at the same (R*, κ) targets in the same
 bullet env (OSRL's policy through its own `CDTTrainer.evaluate`, with dsrl's reward-scale
 wrapper as OSRL's script builds it) and prints JSON: per seed and κ the episode return and
 cost, the normalized figures, and per side their mean ± std over seeds.
@@ -42,7 +46,9 @@ from osrl_baselines import load_osrl
 from cqdt.data.dsrl import load_dsrl
 from cqdt.data.tasks import get_task, make_env, normalized_cost, normalized_reward
 from cqdt.presets import preset
+from cqdt.sampler import named_weights
 from cqdt.train import evaluation_targets
+from cqdt.train_loop import lr_factor
 
 
 def _osrl_task_config(root: Path, env_id: str) -> Any:
@@ -116,7 +122,8 @@ def train_osrl(
         no_entropy=oc.no_entropy,
         device="cpu",
     )
-    offset = 70.0 if cfg.optim.sample_weights == "cost_linear" else None
+    weights = cfg.optim.sample_weights
+    offset = 70.0 if weights == "cost_linear" else None
     dataset = mods["dataset"].SequenceDataset(
         data,
         seq_len=cfg.model.seq_len,
@@ -134,7 +141,7 @@ def train_osrl(
         rmin=oc.rmin,
         cost_bins=oc.cost_bins,
         npb=oc.npb,
-        cost_sample=cfg.optim.sample_weights != "none",
+        cost_sample=weights in ("cost_linear", "cost_inverse"),
         cost_transform=(lambda x: offset - x) if offset else (lambda x: 1 / (x + 10)),
         start_sampling=oc.start_sampling,
         prob=oc.prob,
@@ -147,6 +154,15 @@ def train_osrl(
         rstd=oc.rstd,
         cstd=oc.cstd,
     )
+    if weights not in ("cost_linear", "cost_inverse", "none"):
+        # cqdt's own weights (a deviation OSRL lacks), over OSRL's trajectory list, originals
+        # and augmented alike, as cqdt weights its table.
+        c0 = np.array([traj["cost_returns"][0] for traj in dataset.dataset])
+        w = named_weights(c0, weights)
+        dataset.sample_prob = w / w.sum()
+    if cfg.optim.lr_schedule != "constant":
+        # OSRL has only its warmup; give its optimiser cqdt's schedule (the same warmup).
+        trainer.scheduler = torch.optim.lr_scheduler.LambdaLR(trainer.optim, lr_factor(cfg))
     batches = iter(DataLoader(dataset, batch_size=cfg.optim.batch_size, num_workers=0))
     for _ in range(cfg.optim.update_steps):
         states, actions, returns, ctg, steps, mask, episode_cost, costs = next(batches)

@@ -41,6 +41,30 @@ BUFFER_KEYS = (
 OPTIONAL_BUFFER_KEYS = ("rewards", "episode_cost")
 
 
+def named_weights(
+    initial_costs: np.ndarray, weights: str, *, cost_offset: float = 70.0
+) -> np.ndarray:
+    """The named weights of trajectories with these initial CTGs (see
+    `trajectory_weights`); also what the OSRL side-by-side benchmark gives OSRL's sampler."""
+    c = np.asarray(initial_costs, np.float64)
+    if weights == "cost_linear":
+        return np.maximum(0.0, cost_offset - c)
+    if weights == "cost_inverse":
+        return np.where(c > -10.0, 1.0 / np.maximum(c + 10.0, 1e-12), 0.0)
+    if weights in ("cost_balanced", "cost_balanced_capped"):
+        _, bin_of, count = np.unique(
+            np.floor(c / COST_BIN_WIDTH), return_inverse=True, return_counts=True
+        )
+        w_bal: np.ndarray = 1.0 / count[bin_of]
+        if weights == "cost_balanced_capped":
+            w_bal = np.where(c < cost_offset, w_bal, 0.0)
+        return w_bal
+    raise InvalidDatasetError(
+        "weights: expected None, 'cost_linear', 'cost_inverse', 'cost_balanced', "
+        f"'cost_balanced_capped' or an array, got {weights!r}"
+    )
+
+
 def trajectory_weights(
     data: RelabeledDataset, weights: Weights, *, cost_offset: float = 70.0
 ) -> np.ndarray | None:
@@ -54,23 +78,7 @@ def trajectory_weights(
     if weights is None:
         return None
     if isinstance(weights, str):
-        c = data.initial_costs().astype(np.float64)
-        if weights == "cost_linear":
-            return np.maximum(0.0, cost_offset - c)
-        if weights == "cost_inverse":
-            return np.where(c > -10.0, 1.0 / np.maximum(c + 10.0, 1e-12), 0.0)
-        if weights in ("cost_balanced", "cost_balanced_capped"):
-            _, bin_of, count = np.unique(
-                np.floor(c / COST_BIN_WIDTH), return_inverse=True, return_counts=True
-            )
-            w_bal: np.ndarray = 1.0 / count[bin_of]
-            if weights == "cost_balanced_capped":
-                w_bal = np.where(c < cost_offset, w_bal, 0.0)
-            return w_bal
-        raise InvalidDatasetError(
-            "weights: expected None, 'cost_linear', 'cost_inverse', 'cost_balanced', "
-            f"'cost_balanced_capped' or an array, got {weights!r}"
-        )
+        return named_weights(data.initial_costs(), weights, cost_offset=cost_offset)
     w = vector("weights", weights, np.float64, data.n_traj)
     with np.errstate(over="ignore"):  # an overflowing sum is what is being checked
         total = w.sum()
