@@ -48,6 +48,8 @@ def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:
         ("init_temperature", float("nan")),
         ("lr", float("inf")),
         ("target_return", float("nan")),
+        ("augment_percent", -0.1),
+        ("augment_percent", float("nan")),
     ],
 )
 def test_train_refuses_non_finite_or_negative_settings(

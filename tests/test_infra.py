@@ -126,6 +126,12 @@ def test_cli_relabel_uses_the_tasks_augmentation_settings(tmp_path, capsys):
         np.testing.assert_array_equal(got.delta_rtg, want.delta_rtg)
     defaults = relabel_dataset(data, mode="none", pf_method="osrl")
     assert defaults.n_traj != want.n_traj or not np.array_equal(defaults.delta_rtg, want.delta_rtg)
+    # `augment_percent` sizes OSRL's augmentation: floor(share x the filter's survivors).
+    for share in (0.0, 0.5, 1.0):
+        opts = pf_options(get_task("DroneRun"), "osrl", share)
+        got = relabel_dataset(data, mode="none", pf_method="osrl", pf_options=opts)
+        assert got.stats["augmented"] == int(share * got.stats["pf_filtered"]), share
+    assert pf_options(get_task("DroneRun"), "paper", 0.5) is None
 
 
 def test_cli_reports_cqdt_errors_without_traceback(tmp_path):

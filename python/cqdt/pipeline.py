@@ -206,16 +206,22 @@ def critic_values(
     return np.ascontiguousarray(q_r, np.float32), np.ascontiguousarray(q_c, np.float32), run_dir
 
 
-def pf_options(task: TaskSpec, method: str) -> dict[str, float] | None:
-    """OSRL's per-task augmentation settings (Table/config values from the TaskSpec)."""
+def pf_options(
+    task: TaskSpec, method: str, augment_percent: float | None = None
+) -> dict[str, float] | None:
+    """OSRL's per-task augmentation settings (Table/config values from the TaskSpec), and
+    its size where `augment_percent` is given (else OSRL's 0.2)."""
     if method != "osrl":
         return None
-    return {
+    opts = {
         "deg": task.pf_deg,
         "max_reward": task.pf_max_reward,
         "max_rew_decrease": task.pf_max_rew_decrease,
         "min_reward": task.pf_min_reward,
     }
+    if augment_percent is not None:
+        opts["augment_percent"] = augment_percent
+    return opts
 
 
 def relabel_for_task(
@@ -229,6 +235,7 @@ def relabel_for_task(
     seed: int,
     keep_unchanged: bool = True,
     pf_samples: int | None = None,
+    augment_percent: float | None = None,
     tail: Literal["error", "drop"] = "error",
 ) -> Any:
     """The one relabeling step of `cqdt train` and `cqdt relabel`: `relabel_dataset` with
@@ -243,7 +250,7 @@ def relabel_for_task(
         mode=mode,
         pf_method=method,
         pf_samples=pf_samples,
-        pf_options=None if task is None else pf_options(task, method),
+        pf_options=None if task is None else pf_options(task, method, augment_percent),
         keep_unchanged=keep_unchanged,
         seed=seed,
         tail=tail,
@@ -295,6 +302,7 @@ def prepare(
         mode=mode,
         method=method,
         keep_unchanged=rel.keep_unchanged,
+        augment_percent=rel.augment_percent,
         seed=cfg.seed,
     )
     stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}

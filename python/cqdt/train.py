@@ -66,6 +66,9 @@ def validate(cfg: TrainConfig) -> None:
         value = values[name]
         if not (math.isfinite(value) and value > 0):  # NaN fails both tests
             raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {value}")
+    share = cfg.relabel.augment_percent
+    if not (math.isfinite(share) and share >= 0):
+        raise ConfigError(f"TrainConfig.augment_percent must be finite and >= 0, got {share}")
     ev = cfg.eval
     if ev.target_return is not None and not math.isfinite(ev.target_return):
         raise ConfigError(f"TrainConfig.target_return must be finite, got {ev.target_return}")

@@ -22,6 +22,11 @@ class RelabelConfig:
         "auto",
         "augmentation: paper = Algorithm 4, osrl = CDT's; auto: osrl for cdt, paper for cqdt",
     )
+    augment_percent: float = field(
+        0.2,
+        "size of OSRL's CDT augmentation (pf_method osrl), as a share of the trajectories its "
+        "frontier filter keeps (OSRL: 0.2); Algorithm 4 keeps its own size (a fifth of the trajectories)",
+    )
     separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
     keep_unchanged: bool = field(
         True, "add every relabeled copy (T ∪ {τ'} as a multiset); --no-keep-unchanged: changed only"
