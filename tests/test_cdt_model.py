@@ -9,6 +9,7 @@ import pytest
 import torch
 from torch import nn
 
+from cqdt.errors import CheckpointError
 from cqdt.models.cdt import CDT, CausalSelfAttention, gaussian_terms
 from cqdt.presets import preset
 from cqdt.train_loop import CDTTrainer, batch_to_tensors, cdt_loss, lr_factor, use_bf16
@@ -413,3 +414,87 @@ def test_trainer_applies_the_cosine_schedule() -> None:
         trainer.step(_tensors(_batch(seed=i)))
     assert lrs == pytest.approx([cfg.optim.lr * lr_factor(cfg)(s) for s in range(6)])
     assert lrs[-1] < lrs[1]
+
+
+def test_weight_average_follows_its_recursion_and_resumes() -> None:
+    """`ema_decay`: after each update e <- d e + (1 - d) p with d = min(decay, (1+t)/(10+t)),
+    checked against that recursion written out; the live model is untouched by it, and a
+    trainer restored mid-run continues the average exactly."""
+    cfg = preset("toy").replace(embedding_dim=16, num_heads=2, seq_len=10, ema_decay=0.9)
+    torch.manual_seed(0)
+    a = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
+    assert a.policy is a.ema and a.ema is not None and not a.ema.training
+    ref = {n: p.detach().double().clone() for n, p in a.model.named_parameters()}
+    batches = [_tensors(_batch(seed=i)) for i in range(40)]
+    for t, b in enumerate(batches[:20]):
+        a.step(b)
+        d = min(0.9, (1 + t) / (10 + t))
+        for n, p in a.model.named_parameters():
+            ref[n] = d * ref[n] + (1 - d) * p.detach().double()
+    avg = dict(a.ema.named_parameters())
+    for n, want in ref.items():
+        torch.testing.assert_close(avg[n].double(), want, rtol=1e-5, atol=1e-6)
+    live = dict(a.model.named_parameters())
+    assert any(not torch.equal(avg[n], live[n]) for n in live)  # it trails the model
+    torch.manual_seed(1)
+    b_tr = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg, torch.device("cpu"))
+    b_tr.load_state_dict(a.state_dict())
+    for b in batches[20:]:
+        a.step(b)
+        b_tr.step(b)
+    assert b_tr.ema is not None
+    for (n, p), q in zip(a.ema.named_parameters(), b_tr.ema.parameters(), strict=True):
+        assert torch.equal(p, q), n
+    cpu = torch.device("cpu")
+    off = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 300)), cfg.replace(ema_decay=0.0), cpu)
+    assert off.ema is None and off.policy is off.model
+    with pytest.raises(CheckpointError, match="weight average"):
+        b_tr.load_state_dict(off.state_dict())
+
+
+def test_weight_average_learns_and_is_steadier_than_the_live_model() -> None:
+    """Smoke: on actions = tanh(W s) the averaged policy is fitted too, and between
+    checkpoints 20 updates apart at a high learning rate it moves less than the model."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(8, 2)).astype(np.float32)
+    cfg = preset(
+        "toy",
+        embedding_dim=32,
+        num_layers=1,
+        num_heads=2,
+        seq_len=4,
+        lr=3e-3,
+        warmup_steps=10,
+        init_temperature=0.01,
+        ema_decay=0.95,
+    )
+    trainer = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 50)), cfg, torch.device("cpu"))
+
+    def batch(seed: int) -> dict[str, torch.Tensor]:
+        b = _batch(64, 4, 8, 2, seed)
+        b["actions"] = np.tanh(b["states"] @ w).astype(np.float32)
+        b["timesteps"] = b["timesteps"] % 40
+        return _tensors(b)
+
+    test = batch(10_000)
+
+    def mean_action(model: CDT) -> torch.Tensor:
+        model.eval()
+        with torch.no_grad():
+            return _fwd(model, test)[0]
+
+    before = float((mean_action(trainer.policy) - test["actions"]).abs().mean())
+    moves: dict[str, list[float]] = {"model": [], "ema": []}
+    last: dict[str, torch.Tensor] = {}
+    for i in range(400):
+        trainer.step(batch(i))
+        if (i + 1) % 20 == 0 and i >= 199:
+            for name, model in (("model", trainer.model), ("ema", trainer.policy)):
+                mu = mean_action(model)
+                if name in last:
+                    moves[name].append(float((mu - last[name]).abs().mean()))
+                last[name] = mu
+    after = float((mean_action(trainer.policy) - test["actions"]).abs().mean())
+    assert before > 0.4 and after < 0.5 * before, (before, after)
+    assert np.mean(moves["ema"]) < 0.7 * np.mean(moves["model"]), moves

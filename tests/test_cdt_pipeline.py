@@ -50,6 +50,8 @@ def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:
         ("target_return", float("nan")),
         ("augment_percent", -0.1),
         ("augment_percent", float("nan")),
+        ("ema_decay", 1.0),
+        ("ema_decay", float("nan")),
     ],
 )
 def test_train_refuses_non_finite_or_negative_settings(
@@ -156,3 +158,21 @@ def test_keep_unchanged_decides_whether_untouched_copies_join_the_data(
         assert data.stats["relabeled_steps"] == 0
         counts[keep] = data.relabeled.n_traj
     assert counts[True] == 2 * counts[False] == 2 * 300
+
+
+def test_a_run_with_a_weight_average_deploys_the_average(tmp_path: Path) -> None:
+    import torch
+
+    from cqdt.checkpoint import load_checkpoint
+    from cqdt.train import CHECKPOINT, load_policy, train
+
+    cfg = preset(
+        "toy", task="toy", algo="cdt", out=str(tmp_path / "run"), update_steps=30, ema_decay=0.9
+    )
+    run = train(cfg, quiet=True, final_eval=False)
+    state = load_checkpoint(run / CHECKPOINT)["trainer"]
+    model, loaded = load_policy(run)
+    assert loaded.optim.ema_decay == 0.9
+    for name, tensor in model.state_dict().items():
+        assert torch.equal(tensor, state["ema_model"][name]), name
+    assert any(not torch.equal(state["ema_model"][n], t) for n, t in state["model"].items())

@@ -62,6 +62,9 @@ def validate(cfg: TrainConfig) -> None:
         raise ConfigError(
             f"embedding_dim {model.embedding_dim} is not divisible by num_heads {model.num_heads}"
         )
+    decay = cfg.optim.ema_decay
+    if not (math.isfinite(decay) and 0 <= decay < 1):
+        raise ConfigError(f"TrainConfig.ema_decay must be finite and in [0, 1), got {decay}")
     for name in ("lr", "init_temperature", "clip_grad"):
         value = values[name]
         if not (math.isfinite(value) and value > 0):  # NaN fails both tests
@@ -311,7 +314,10 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
                 bar.set_postfix(loss=f"{values['train/loss']:.3f}")
             if cfg.eval.eval_every and done % cfg.eval.eval_every == 0 and done < opt.update_steps:
                 metrics.log(
-                    done, _eval_metrics(run_eval(model, cfg, data, device, cfg.eval.eval_episodes))
+                    done,
+                    _eval_metrics(
+                        run_eval(trainer.policy, cfg, data, device, cfg.eval.eval_episodes)
+                    ),
                 )
             if done % every == 0 or done == opt.update_steps:
                 bad = [n for n, p in model.named_parameters() if not bool(p.isfinite().all())]
@@ -324,7 +330,7 @@ def _train(cfg: TrainConfig, out: Path, *, quiet: bool, final_eval: bool) -> Pat
         if not ckpt.exists():  # update_steps == 0: still leave a loadable policy
             save_checkpoint(ckpt, trainer.state_dict(), sampler=sampler.state_dict(), **meta)
         if final_eval:
-            rows = run_eval(model, cfg, data, device, cfg.eval.eval_episodes)
+            rows = run_eval(trainer.policy, cfg, data, device, cfg.eval.eval_episodes)
             metrics.log(trainer.step_count, _eval_metrics(rows))
             write_eval(out, cfg, data.task.name, trainer.step_count, rows)
     return out
@@ -352,7 +358,8 @@ def load_policy(run_dir: str | Path, device: str = "cpu") -> tuple[CDT, TrainCon
     if not isinstance(kwargs, dict):
         raise CheckpointError(f"{run / CHECKPOINT}: no model_kwargs; not a cqdt train run")
     model = CDT(**kwargs)
-    model.load_state_dict(payload["trainer"]["model"])
+    state = payload["trainer"]
+    model.load_state_dict(state.get("ema_model", state["model"]))  # the average, if kept
     done = int(payload["trainer"].get("step", cfg.optim.update_steps))
     if done < cfg.optim.update_steps:  # a killed run: its checkpoint is a partial policy
         log.warning(

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from cqdt.errors import NonFiniteError
+from cqdt.errors import CheckpointError, NonFiniteError
 from cqdt.models.cdt import CDT, gaussian_terms
 from cqdt.presets import TrainConfig
 from cqdt.runtime import cpu_supports_bf16
@@ -127,6 +127,27 @@ class CDTTrainer:
         if cfg.runtime.compile:
             self._loss = torch.compile(cdt_loss, dynamic=False)
         self.step_count = 0
+        # The averaged policy (`ema_decay` > 0): a copy whose parameters trail the model's.
+        self.ema: CDT | None = None
+        if cfg.optim.ema_decay > 0:
+            self.ema = copy.deepcopy(self.model).eval()
+            self.ema.requires_grad_(False)
+
+    @property
+    def policy(self) -> CDT:
+        """What is evaluated and deployed: the weight average when there is one."""
+        return self.model if self.ema is None else self.ema
+
+    def _update_ema(self) -> None:
+        assert self.ema is not None
+        t = self.step_count  # updates done before this one
+        decay = min(self.cfg.optim.ema_decay, (1.0 + t) / (10.0 + t))
+        with torch.no_grad():
+            avg: list[Tensor] = list(self.ema.parameters())
+            live: list[Tensor] = list(self.model.parameters())
+            torch._foreach_lerp_(avg, live, 1.0 - decay)
+            for b_avg, b in zip(self.ema.buffers(), self.model.buffers(), strict=True):
+                b_avg.copy_(b)
 
     def _autocast(self) -> AbstractContextManager[Any]:
         if not self.bf16:
@@ -153,6 +174,8 @@ class CDTTrainer:
             value = loss_value if what == "train/loss" else float(grad_norm)
             raise NonFiniteError(f"update {self.step_count + 1}: {what} is {value}")
         self.optim.step()
+        if self.ema is not None:
+            self._update_ema()
         temp_loss = self.log_temperature.exp() * (ent - self.target_entropy)
         self.temp_optim.zero_grad(set_to_none=True)
         temp_loss.backward()  # type: ignore[no-untyped-call]
@@ -174,16 +197,17 @@ class CDTTrainer:
         A deep copy: torch's own state dicts alias the live tensors, and `Optimizer.
         load_state_dict` may keep aliasing them, which would tie two trainers together.
         """
-        return copy.deepcopy(
-            {
-                "model": self.model.state_dict(),
-                "optim": self.optim.state_dict(),
-                "sched": self.sched.state_dict(),
-                "log_temperature": self.log_temperature.detach().clone(),
-                "temp_optim": self.temp_optim.state_dict(),
-                "step": self.step_count,
-            }
-        )
+        state = {
+            "model": self.model.state_dict(),
+            "optim": self.optim.state_dict(),
+            "sched": self.sched.state_dict(),
+            "log_temperature": self.log_temperature.detach().clone(),
+            "temp_optim": self.temp_optim.state_dict(),
+            "step": self.step_count,
+        }
+        if self.ema is not None:
+            state["ema_model"] = self.ema.state_dict()
+        return copy.deepcopy(state)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a `state_dict` taken from a trainer built with the same config."""
@@ -194,3 +218,7 @@ class CDTTrainer:
             self.log_temperature.copy_(state["log_temperature"])
         self.temp_optim.load_state_dict(state["temp_optim"])
         self.step_count = int(state["step"])
+        if self.ema is not None:
+            if "ema_model" not in state:
+                raise CheckpointError("the checkpoint has no weight average (ema_decay was 0)")
+            self.ema.load_state_dict(state["ema_model"])

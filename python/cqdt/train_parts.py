@@ -25,7 +25,8 @@ class RelabelConfig:
     augment_percent: float = field(
         0.2,
         "size of OSRL's CDT augmentation (pf_method osrl), as a share of the trajectories its "
-        "frontier filter keeps (OSRL: 0.2); Algorithm 4 keeps its own size (a fifth of the trajectories)",
+        "frontier filter keeps (OSRL: 0.2); Algorithm 4 keeps its own size (a fifth of the "
+        "trajectories)",
     )
     separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
     keep_unchanged: bool = field(
@@ -76,6 +77,12 @@ class OptimConfig:
         "update (a deviation, to damp the policy's swings between evaluations at CPU budgets)",
     )
     clip_grad: float = field(0.25, "gradient-norm clip")
+    ema_decay: float = field(
+        0.0,
+        "exponential moving average of the weights (decay per update, warmed up as "
+        "min(decay, (1 + t) / (10 + t))), evaluated and saved as the policy; a deviation, to "
+        "stop the policy switching between behaviours from one update to the next; 0: off",
+    )
     loss_cost_weight: float = field(0.02, "weight of the auxiliary cost-classification loss")
     init_temperature: float = field(0.1, "initial entropy temperature")
     sample_weights: Literal[
