@@ -157,8 +157,10 @@ PRESETS: dict[str, dict[str, object]] = {
     # model read through a 2-step context, 12k updates of 128 windows (about 6 min on one
     # core), and three named deviations from OSRL's CDT, each measured on CarCircle, where
     # the cost follows kappa on 5 of 5 seeds (mean 0.71 kappa). On DroneRun it fails
-    # (4 of 5 seeds unsafe): its uniform weights suit CarCircle's cost spread, not
-    # DroneRun's, where 81% of the trajectories cost more than 40 (issue 14 stays open):
+    # (4 of 5 seeds unsafe) at Table 5's target return 600, which no cheap trajectory
+    # reaches; --sample-weights cost_balanced_capped makes 4 of 5 seeds follow kappa there
+    # (mean 1.20 kappa) but not CarCircle (1.09), and neither a larger augmentation nor a
+    # weight average (ema_decay) helps (docs/RESULTS.md; issue 14 stays open):
     # tokens scaled to O(1) (R x 0.002, C x 0.02, no 50 - C: OSRL's embedding LayerNorm
     # keeps little more than the sign of a large scalar), uniform trajectory weights
     # (OSRL's max(0, 70 - C) never samples the costly trajectories, and the cost then
