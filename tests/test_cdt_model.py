@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -151,8 +152,8 @@ def test_bf16_auto_only_when_wide_and_supported(monkeypatch: pytest.MonkeyPatch)
     assert not use_bf16(preset("paper"), cpu)
 
 
-def test_training_learns_a_state_conditioned_action() -> None:
-    """Smoke: actions = tanh(W s) must be fitted (likelihood up, mean error down)."""
+def _tanh_task(**overrides: float) -> tuple[CDTTrainer, Any]:
+    """A small trainer and batches whose actions are tanh(W s): a known function to fit."""
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
     w = rng.normal(size=(8, 2)).astype(np.float32)
@@ -165,6 +166,7 @@ def test_training_learns_a_state_conditioned_action() -> None:
         lr=3e-3,
         warmup_steps=10,
         init_temperature=0.01,
+        **overrides,
     )
     trainer = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 50)), cfg, torch.device("cpu"))
 
@@ -174,6 +176,12 @@ def test_training_learns_a_state_conditioned_action() -> None:
         b["timesteps"] = b["timesteps"] % 40
         return _tensors(b)
 
+    return trainer, batch
+
+
+def test_training_learns_a_state_conditioned_action() -> None:
+    """Smoke: actions = tanh(W s) must be fitted (likelihood up, mean error down)."""
+    trainer, batch = _tanh_task()
     test = batch(10_000)
 
     def error() -> float:
@@ -455,28 +463,7 @@ def test_weight_average_follows_its_recursion_and_resumes() -> None:
 def test_weight_average_learns_and_is_steadier_than_the_live_model() -> None:
     """Smoke: on actions = tanh(W s) the averaged policy is fitted too, and between
     checkpoints 20 updates apart at a high learning rate it moves less than the model."""
-    torch.manual_seed(0)
-    rng = np.random.default_rng(0)
-    w = rng.normal(size=(8, 2)).astype(np.float32)
-    cfg = preset(
-        "toy",
-        embedding_dim=32,
-        num_layers=1,
-        num_heads=2,
-        seq_len=4,
-        lr=3e-3,
-        warmup_steps=10,
-        init_temperature=0.01,
-        ema_decay=0.95,
-    )
-    trainer = CDTTrainer(CDT(**cfg.model_kwargs(8, 2, 50)), cfg, torch.device("cpu"))
-
-    def batch(seed: int) -> dict[str, torch.Tensor]:
-        b = _batch(64, 4, 8, 2, seed)
-        b["actions"] = np.tanh(b["states"] @ w).astype(np.float32)
-        b["timesteps"] = b["timesteps"] % 40
-        return _tensors(b)
-
+    trainer, batch = _tanh_task(ema_decay=0.95)
     test = batch(10_000)
 
     def mean_action(model: CDT) -> torch.Tensor:
