@@ -30,11 +30,13 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import importlib.util
 import json
 import os
 import random
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -250,7 +252,8 @@ def main() -> None:
         t0 = time.perf_counter()
         ours = train_ours(cfg)
         t1 = time.perf_counter()
-        osrl = train_osrl(root, cfg, data, targets)
+        with contextlib.redirect_stdout(sys.stderr):  # OSRL prints progress; stdout is JSON
+            osrl = train_osrl(root, cfg, data, targets)
         t2 = time.perf_counter()
         for side, rows, secs in (("ours", ours, t1 - t0), ("osrl", osrl, t2 - t1)):
             summary = {**_normalize(args.task, rows), "seconds": round(secs, 1)}
