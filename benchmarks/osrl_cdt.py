@@ -48,7 +48,7 @@ from osrl_baselines import load_osrl
 from cqdt.data.dsrl import load_dsrl
 from cqdt.data.tasks import get_task, make_env, normalized_cost, normalized_reward
 from cqdt.presets import preset
-from cqdt.sampler import named_weights
+from cqdt.sampler import OSRL_COST_OFFSET, named_weights
 from cqdt.train import evaluation_targets
 from cqdt.train_loop import lr_factor
 
@@ -125,7 +125,8 @@ def train_osrl(
         device="cpu",
     )
     weights = cfg.optim.sample_weights
-    offset = 70.0 if weights == "cost_linear" else None
+    osrl_native = weights in ("cost_linear", "cost_inverse")  # OSRL's own cost_sample forms
+    offset = OSRL_COST_OFFSET if weights == "cost_linear" else None
     dataset = mods["dataset"].SequenceDataset(
         data,
         seq_len=cfg.model.seq_len,
@@ -143,7 +144,7 @@ def train_osrl(
         rmin=oc.rmin,
         cost_bins=oc.cost_bins,
         npb=oc.npb,
-        cost_sample=weights in ("cost_linear", "cost_inverse"),
+        cost_sample=osrl_native,
         cost_transform=(lambda x: offset - x) if offset else (lambda x: 1 / (x + 10)),
         start_sampling=oc.start_sampling,
         prob=oc.prob,
@@ -156,7 +157,7 @@ def train_osrl(
         rstd=oc.rstd,
         cstd=oc.cstd,
     )
-    if weights not in ("cost_linear", "cost_inverse", "none"):
+    if not osrl_native and weights != "none":
         # cqdt's own weights (a deviation OSRL lacks), over OSRL's trajectory list, originals
         # and augmented alike, as cqdt weights its table.
         c0 = np.array([traj["cost_returns"][0] for traj in dataset.dataset])

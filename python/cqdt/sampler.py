@@ -25,6 +25,8 @@ Weights = (
 )
 #: Width, in cost units, of the bins that "cost_balanced" weights equally.
 COST_BIN_WIDTH = 10.0
+#: OSRL's cost offset: "cost_linear" is max(0, offset − C), "cost_balanced_capped" stops there.
+OSRL_COST_OFFSET = 70.0
 #: Every array a batch can hold (the loss reads a subset: `train_loop.BATCH_KEYS`); the
 #: gather skips the optional ones when `out` lacks them.
 BUFFER_KEYS = (
@@ -42,7 +44,7 @@ OPTIONAL_BUFFER_KEYS = ("rewards", "episode_cost")
 
 
 def named_weights(
-    initial_costs: np.ndarray, weights: str, *, cost_offset: float = 70.0
+    initial_costs: np.ndarray, weights: str, *, cost_offset: float = OSRL_COST_OFFSET
 ) -> np.ndarray:
     """The named weights of trajectories with these initial CTGs (see
     `trajectory_weights`); also what the OSRL side-by-side benchmark gives OSRL's sampler."""
@@ -66,7 +68,7 @@ def named_weights(
 
 
 def trajectory_weights(
-    data: RelabeledDataset, weights: Weights, *, cost_offset: float = 70.0
+    data: RelabeledDataset, weights: Weights, *, cost_offset: float = OSRL_COST_OFFSET
 ) -> np.ndarray | None:
     """Per-trajectory sampling weights. "cost_linear" is OSRL's default max(0, 70 − C_j),
     "cost_inverse" its 1/(C_j + 10), with C_j the trajectory's (relabeled) initial CTG.
@@ -109,7 +111,7 @@ class SequenceSampler:
         seed: int,
         weights: Weights = None,
         window: Literal["full", "osrl"] = "full",
-        cost_offset: float = 70.0,
+        cost_offset: float = OSRL_COST_OFFSET,
         num_threads: int | None = None,
     ) -> None:
         context_len = integer("context_len (K)", context_len, minimum=1)
