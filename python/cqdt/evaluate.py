@@ -14,7 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -264,6 +264,26 @@ def evaluate_targets(
         for e in pool:
             e.close()
     return rows
+
+
+def frontier_returns(dataset: Mapping[str, np.ndarray], kappas: Sequence[float]) -> list[float]:
+    """PF(κ) of the data for each κ: the best episode return among its trajectories that
+    cost at most κ (Algorithm 4's frontier), the return the data show achievable at κ.
+
+    A κ no trajectory is cheap enough for is a ConfigError: the data give it no target.
+    """
+    from cqdt.data.trajectories import trajectory_returns
+    from cqdt.relabel import pareto_frontier
+
+    returns, costs = trajectory_returns(dataset)
+    front = pareto_frontier(returns, costs, list(kappas))
+    missing = [float(k) for k, v in zip(kappas, front, strict=True) if not np.isfinite(v)]
+    if missing:
+        raise ConfigError(
+            f"no trajectory of the dataset costs at most {missing} (cheapest: "
+            f"{float(costs.min()):g}); frontier targets need one per kappa"
+        )
+    return [float(v) for v in front]
 
 
 def default_target_return(task: TaskSpec) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +25,7 @@ from cqdt.checkpoint import load_checkpoint, save_checkpoint, set_rng_state
 from cqdt.config import load_config, result_fields, save_config
 from cqdt.data.tasks import TaskSpec
 from cqdt.errors import CheckpointError, ConfigError, NonFiniteError
-from cqdt.evaluate import default_target_return, evaluate_targets
+from cqdt.evaluate import default_target_return, evaluate_targets, frontier_returns
 from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
@@ -32,6 +33,7 @@ from cqdt.pipeline import TrainingData, make_sampler, prepare
 from cqdt.presets import BASELINES, TrainConfig
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
 from cqdt.train_loop import BATCH_KEYS, CDTTrainer, batch_to_tensors
+from cqdt.train_parts import KAPPA_TARGETS
 
 log = logging.getLogger(__name__)
 
@@ -78,10 +80,11 @@ def validate(cfg: TrainConfig) -> None:
     if not all(math.isfinite(k) and k >= 0 for k in ev.eval_kappas):
         raise ConfigError(f"TrainConfig.eval_kappas must be finite and >= 0, got {ev.eval_kappas}")
     parse_labels(ev.labels)
-    if cfg.algo in BASELINES and ev.eval_targets != "kappas":
+    if cfg.algo in BASELINES and ev.eval_targets not in KAPPA_TARGETS:
         raise ConfigError(
             f"--algo {cfg.algo} reads no target (return, cost), so only --eval-targets "
-            "kappas applies; zero-shot and robustness sweeps are for cdt / cqdt / qdt"
+            "kappas (or frontier, the same for it) applies; zero-shot and robustness sweeps "
+            "are for cdt / cqdt / qdt"
         )
     mlp = cfg.baselines
     if (
@@ -153,20 +156,31 @@ def _check_same_config(cfg: TrainConfig, out: Path) -> None:
         )
 
 
-def evaluation_targets(cfg: TrainConfig, task: TaskSpec) -> list[tuple[float, float]]:
+def evaluation_targets(
+    cfg: TrainConfig, task: TaskSpec, dataset: Mapping[str, np.ndarray] | None = None
+) -> list[tuple[float, float]]:
     """(R*, C*) of every evaluation; each cost is normalized by its own target C*.
 
     `kappas` (the default) pairs the run's R* with each evaluation limit κ (C* = κ, the
-    paper's Table 1 protocol); `zeroshot` / `robust` are Table 7's target pairs.
+    paper's Table 1 protocol); `frontier` pairs each κ with the training data's PF(κ), so no
+    κ row asks for a return its data never reach at that cost (`dataset` is needed; without
+    it the targets are checked and R* is NaN); `zeroshot` / `robust` are Table 7's pairs.
     """
     ev = cfg.eval
-    if ev.eval_targets != "kappas":
+    if ev.eval_targets in ("zeroshot", "robust"):
         pairs = task.zeroshot_targets if ev.eval_targets == "zeroshot" else task.robust_targets
         if not pairs:
             raise ConfigError(f"{task.name} has no {ev.eval_targets} targets (Table 7)")
         return [(float(r), float(c)) for r, c in pairs]
+    kappas = [float(k) for k in (ev.eval_kappas or task.eval_kappas)]
+    if ev.eval_targets == "frontier":
+        if ev.target_return is not None:
+            raise ConfigError("eval_targets 'frontier' sets R* per kappa; drop target_return")
+        if dataset is None:
+            return [(math.nan, k) for k in kappas]
+        return list(zip(frontier_returns(dataset, kappas), kappas, strict=True))
     r_star = ev.target_return if ev.target_return is not None else default_target_return(task)
-    return [(float(r_star), float(k)) for k in (ev.eval_kappas or task.eval_kappas)]
+    return [(float(r_star), k) for k in kappas]
 
 
 def run_eval(
@@ -176,7 +190,7 @@ def run_eval(
     return evaluate_targets(
         model,
         data.task,
-        evaluation_targets(cfg, data.task),
+        evaluation_targets(cfg, data.task, data.dataset),
         episodes=episodes,
         seed=cfg.seed + 10_000,
         num_envs=cfg.eval.eval_envs,
@@ -219,6 +233,18 @@ def resume_check(cfg: TrainConfig, out: Path) -> str | None:
         return str(value) if value else None
     _check_same_dataset_path(cfg, out)  # a run from before the content key
     return None
+
+
+def run_dataset(run_dir: str | Path, cfg: TrainConfig) -> dict[str, np.ndarray]:
+    """The dataset a finished run trained on, checked against the content hash it recorded
+    (a file changed since is a ConfigError, not a silently different frontier)."""
+    from cqdt.pipeline import load_checked_dataset
+
+    out = Path(run_dir)
+    expect = None
+    if (out / DATA_KEY).exists():
+        expect = json.loads((out / DATA_KEY).read_text()).get("content_hash") or None
+    return load_checked_dataset(cfg, out, expect)[1]
 
 
 def claim_run(cfg: TrainConfig, out: Path, data_hash: str) -> None:

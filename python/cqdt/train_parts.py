@@ -114,6 +114,10 @@ class BaselineConfig:
     )
 
 
+#: The eval_targets kinds that score one row per κ, normalized by κ (Table 1's layout).
+KAPPA_TARGETS = ("kappas", "frontier")
+
+
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
     """Evaluation: when, how many episodes, at which targets, and the labels of eval.json."""
@@ -125,10 +129,11 @@ class EvalConfig:
     eval_kappas: tuple[float, ...] = field(
         (), "evaluation cost limits, each also the target cost; empty: the task's (10 20 40)"
     )
-    eval_targets: Literal["kappas", "zeroshot", "robust"] = field(
+    eval_targets: Literal["kappas", "frontier", "zeroshot", "robust"] = field(
         "kappas",
-        "kappas: (R*, κ) per eval limit; zeroshot / robust: Table 7's (return, cost) pairs"
-        " of the task, cost normalized by the target cost",
+        "kappas: (R*, κ) per eval limit; frontier: (PF(κ), κ), R* the data's best return at"
+        " cost ≤ κ; zeroshot / robust: Table 7's (return, cost) pairs of the task, cost"
+        " normalized by the target cost",
     )
     labels: tuple[str, ...] = field(
         (),

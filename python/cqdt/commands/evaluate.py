@@ -9,8 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from cqdt.io import atomic_write_text
+
+if TYPE_CHECKING:
+    from cqdt.data.tasks import TaskSpec
+    from cqdt.presets import TrainConfig
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,11 +30,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="cost limits (default: the task's, e.g. 10 20 40)",
     )
-    parser.add_argument(
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument(
         "--target-return",
         type=float,
         default=None,
-        help="target return (default: the task's Table 5 value)",
+        help="target return at every kappa (default: the run's eval target, else the "
+        "task's Table 5 value)",
+    )
+    which.add_argument(
+        "--frontier",
+        action="store_true",
+        help="target return at each kappa: the training data's best return at cost <= kappa "
+        "(PF(kappa), eval_targets frontier)",
     )
     parser.add_argument(
         "--sweep",
@@ -46,10 +59,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default=None, help="write results JSON (and a PNG) here")
 
 
+def run_targets(
+    args: argparse.Namespace, run: str, cfg: TrainConfig, task: TaskSpec
+) -> list[tuple[float, float]]:
+    """The (R*, C*) a run is evaluated at: the run's own κ rows (`eval_kappas`, and its
+    frontier or fixed R*) unless the command line names other kappas or R*; `--sweep` is
+    Table 5's zero-shot list at the fixed R*."""
+    from cqdt.evaluate import default_target_return
+    from cqdt.train import evaluation_targets, run_dataset
+    from cqdt.train_parts import KAPPA_TARGETS
+
+    ev = cfg.eval
+    if args.sweep:
+        r_star = ev.target_return if ev.target_return is not None else default_target_return(task)
+        return [(float(r_star), float(c)) for c in task.cost_sweep[1]]
+    changes: dict[str, Any] = {}
+    if args.kappas:
+        changes["eval_kappas"] = tuple(float(k) for k in args.kappas)
+    if args.frontier:
+        changes.update(eval_targets="frontier", target_return=None)
+    elif args.target_return is not None:
+        changes.update(eval_targets="kappas", target_return=float(args.target_return))
+    elif ev.eval_targets not in KAPPA_TARGETS:  # a zero-shot run read at its κ rows
+        changes["eval_targets"] = "kappas"
+    cfg = cfg.replace(**changes)
+    dataset = run_dataset(run, cfg) if cfg.eval.eval_targets == "frontier" else None
+    return evaluation_targets(cfg, task, dataset)
+
+
 def main(args: argparse.Namespace) -> int:
     """Evaluate, print a table, optionally write JSON and a reward/cost-vs-target plot."""
     from cqdt.data.tasks import get_task
-    from cqdt.evaluate import aggregate, default_target_return, evaluate_targets
+    from cqdt.evaluate import aggregate, evaluate_targets
     from cqdt.train import load_policy
 
     per_seed = []
@@ -57,15 +98,7 @@ def main(args: argparse.Namespace) -> int:
     for run in args.runs:
         model, cfg = load_policy(run, args.device)
         task = get_task(cfg.task)
-        r_star = args.target_return
-        if r_star is None:
-            r_star = (
-                cfg.eval.target_return
-                if cfg.eval.target_return is not None
-                else (default_target_return(task))
-            )
-        costs = list(task.cost_sweep[1]) if args.sweep else list(args.kappas or task.eval_kappas)
-        targets = [(float(r_star), float(c)) for c in costs]
+        targets = run_targets(args, run, cfg, task)
         for s in range(args.seeds):
             per_seed.append(
                 evaluate_targets(

@@ -45,6 +45,7 @@ from cqdt.sweep.report import (
     target_rows,
     targets_table,
 )
+from cqdt.train_parts import KAPPA_TARGETS
 
 MARKER = "<!-- tables -->"
 SECTION_KEYS = frozenset({"title", "folder", "provenance", "tables"})
@@ -57,7 +58,7 @@ def seed_table(results: Sequence[RunResult], task: str, dataset: str) -> str:
     the original data only). Bold: the best mean reward among methods of mean cost <= 1."""
     scores: dict[str, dict[str, tuple[float, float]]] = defaultdict(dict)
     for r in results:
-        if r.eval_targets == "kappas" and (r.labels["task"], r.labels["dataset"]) == (
+        if r.eval_targets in KAPPA_TARGETS and (r.labels["task"], r.labels["dataset"]) == (
             task,
             dataset,
         ):
@@ -129,7 +130,7 @@ def tables(folder: Path) -> str:
         return ""
     results = load_results(folder)
     parts = []
-    kappa_runs = [r for r in results if r.eval_targets == "kappas"]
+    kappa_runs = [r for r in results if r.eval_targets in KAPPA_TARGETS]
     keys = sorted({(r.labels["task"], r.labels["dataset"]) for r in kappa_runs})
     datasets = _order([d for _, d in keys])
     summaries = summarize(results)

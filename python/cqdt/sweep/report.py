@@ -28,6 +28,7 @@ import numpy as np
 from cqdt.errors import ConfigError
 from cqdt.io import atomic_write_text
 from cqdt.sweep.paper import paper_table1
+from cqdt.train_parts import KAPPA_TARGETS
 
 AXES = ("task", "dataset", "algo", "seed")
 
@@ -123,7 +124,7 @@ def summarize(results: Sequence[RunResult]) -> list[Summary]:
     """One Summary per (task, dataset, method) over the runs of the Table 1 protocol."""
     groups: dict[tuple[str, str, str], list[tuple[float, float]]] = defaultdict(list)
     for r in results:
-        if r.eval_targets == "kappas":
+        if r.eval_targets in KAPPA_TARGETS:
             groups[r.labels["task"], r.labels["dataset"], r.method].append(r.score())
     out = []
     for (task, dataset, method), scores in sorted(groups.items()):
@@ -190,7 +191,7 @@ def target_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     """Per (kind, task, dataset, method, target index): mean ± std over seeds."""
     groups: dict[tuple[str, str, str, str, int], list[dict[str, float]]] = defaultdict(list)
     for r in results:
-        if r.eval_targets == "kappas":
+        if r.eval_targets in KAPPA_TARGETS:
             continue
         for i, row in enumerate(r.rows):
             key = (r.eval_targets, r.labels["task"], r.labels["dataset"], r.method, i)
