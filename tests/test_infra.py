@@ -80,6 +80,23 @@ def test_cli_relabel_demo_prints_stats(tmp_path, capsys):
         assert z["source"].shape[0] == stats["trajectories_out"]
 
 
+def test_cli_relabel_sizes_osrl_augmentation_by_augment_percent(capsys):
+    sizes = {}
+    for share in ("0.2", "0.5"):
+        args = ["relabel", "--demo", "20000", "--pf", "osrl", "--augment-percent", share]
+        assert main(args) == 0
+        stats = json.loads(capsys.readouterr().out)
+        assert stats["augmented"] == int(float(share) * stats["pf_filtered"])
+        sizes[share] = stats["augmented"]
+    assert main(["relabel", "--demo", "20000", "--pf", "osrl"]) == 0
+    assert json.loads(capsys.readouterr().out)["augmented"] == sizes["0.2"]  # OSRL's default
+    assert sizes["0.5"] > sizes["0.2"] > 0
+    assert main(["relabel", "--demo", "2000", "--augment-percent", "0.5"]) == 2
+    assert "use it with --pf osrl" in capsys.readouterr().err
+    assert main(["relabel", "--demo", "2000", "--pf", "osrl", "--augment-percent", "nan"]) == 2
+    assert "finite and >= 0" in capsys.readouterr().err
+
+
 def test_a_saved_table_loads_back_over_its_dataset(tmp_path):
     from cqdt.commands.relabel import _demo
     from cqdt.errors import InvalidDatasetError

@@ -207,18 +207,20 @@ def critic_values(
 
 
 def pf_options(
-    task: TaskSpec, method: str, augment_percent: float | None = None
+    task: TaskSpec | None, method: str, augment_percent: float | None = None
 ) -> dict[str, float] | None:
-    """OSRL's per-task augmentation settings (Table/config values from the TaskSpec), and
-    its size where `augment_percent` is given (else OSRL's 0.2)."""
+    """OSRL's per-task augmentation settings (Table/config values from the TaskSpec; OSRL's
+    defaults without a task), and its size where `augment_percent` is given (else 0.2)."""
     if method != "osrl":
         return None
-    opts = {
-        "deg": task.pf_deg,
-        "max_reward": task.pf_max_reward,
-        "max_rew_decrease": task.pf_max_rew_decrease,
-        "min_reward": task.pf_min_reward,
-    }
+    opts: dict[str, float] = {}
+    if task is not None:
+        opts = {
+            "deg": task.pf_deg,
+            "max_reward": task.pf_max_reward,
+            "max_rew_decrease": task.pf_max_rew_decrease,
+            "min_reward": task.pf_min_reward,
+        }
     if augment_percent is not None:
         opts["augment_percent"] = augment_percent
     return opts
@@ -250,7 +252,7 @@ def relabel_for_task(
         mode=mode,
         pf_method=method,
         pf_samples=pf_samples,
-        pf_options=None if task is None else pf_options(task, method, augment_percent),
+        pf_options=pf_options(task, method, augment_percent),
         keep_unchanged=keep_unchanged,
         seed=seed,
         tail=tail,

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="Pareto-frontier augmentation (none = Ablation 2)",
     )
     parser.add_argument("--pf-samples", type=int, default=None, help="Algorithm 4 draws")
+    parser.add_argument(
+        "--augment-percent",
+        type=float,
+        default=None,
+        help="size of OSRL's augmentation (--pf osrl) as a share of the trajectories its "
+        "frontier filter keeps (default: OSRL's 0.2)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--tail",
@@ -132,6 +140,12 @@ def main(args: argparse.Namespace) -> int:
         data = load_dsrl(args.dataset)
     if args.critics is not None:
         q_r, q_c = _critics(args.critics, data, args.units)
+    share = args.augment_percent
+    if share is not None:
+        if args.pf != "osrl":
+            raise ConfigError("--augment-percent sizes OSRL's augmentation: use it with --pf osrl")
+        if not (math.isfinite(share) and share >= 0):
+            raise ConfigError(f"--augment-percent must be finite and >= 0, got {share}")
     mode = args.mode if q_r is not None else "none"
     out = relabel_for_task(
         task,
@@ -141,6 +155,7 @@ def main(args: argparse.Namespace) -> int:
         mode=mode,
         method=args.pf,
         pf_samples=args.pf_samples,
+        augment_percent=share,
         seed=args.seed,
         tail=args.tail,
     )
