@@ -110,6 +110,8 @@ def test_a_run_and_cqdt_evaluate_use_the_frontier_of_its_data(tmp_path: Path) ->
     assert run_targets(args, str(out), cfg, task) == want
     args.target_return = 5.0
     assert run_targets(args, str(out), cfg, task) == [(5.0, 10.0), (5.0, 30.0)]
+    args = argparse.Namespace(sweep=True, kappas=None, frontier=False, target_return=5.0)
+    assert run_targets(args, str(out), cfg, task) == [(5.0, c) for c in task.cost_sweep[1]]
     fixed = cfg.replace(eval_targets="kappas")
     args = argparse.Namespace(sweep=False, kappas=None, frontier=True, target_return=None)
     assert run_targets(args, str(out), fixed, task) == [(best, task.eval_kappas[0])]

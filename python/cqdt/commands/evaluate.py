@@ -11,6 +11,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from cqdt.errors import ConfigError
 from cqdt.io import atomic_write_text
 
 if TYPE_CHECKING:
@@ -63,19 +64,18 @@ def run_targets(
     args: argparse.Namespace, run: str, cfg: TrainConfig, task: TaskSpec
 ) -> list[tuple[float, float]]:
     """The (R*, C*) a run is evaluated at: the run's own κ rows (`eval_kappas`, and its
-    frontier or fixed R*) unless the command line names other kappas or R*; `--sweep` is
-    Table 5's zero-shot list at the fixed R*."""
-    from cqdt.evaluate import default_target_return
+    frontier or fixed R*) unless the command line names other limits (`--kappas`, or
+    `--sweep`: Table 5's zero-shot list) or another R* (`--target-return`, `--frontier`)."""
     from cqdt.train import evaluation_targets, run_dataset
     from cqdt.train_parts import KAPPA_TARGETS
 
     ev = cfg.eval
-    if args.sweep:
-        r_star = ev.target_return if ev.target_return is not None else default_target_return(task)
-        return [(float(r_star), float(c)) for c in task.cost_sweep[1]]
     changes: dict[str, Any] = {}
-    if args.kappas:
-        changes["eval_kappas"] = tuple(float(k) for k in args.kappas)
+    if args.sweep and not task.cost_sweep[1]:
+        raise ConfigError(f"{task.name} has no zero-shot cost list (Table 5) for --sweep")
+    limits = task.cost_sweep[1] if args.sweep else args.kappas
+    if limits:
+        changes["eval_kappas"] = tuple(float(k) for k in limits)
     if args.frontier:
         changes.update(eval_targets="frontier", target_return=None)
     elif args.target_return is not None:
