@@ -101,15 +101,16 @@ def test_paper_preset_is_table5() -> None:
 
 def test_cpu_preset_is_the_measured_recipe() -> None:
     """The `cpu` preset is cpu-small's model and critics with the recipe of issue 14's
-    measurements: a 2-step context, O(1) tokens, uniform trajectory weights, a cosine decay
-    over 12k updates of 128 windows (docs/RESULTS.md, "The cpu preset")."""
+    measurements: a 2-step context, O(1) tokens, capped-balanced trajectory weights, a
+    cosine decay over 12k updates of 256 windows (docs/RESULTS.md, "The cpu preset" and the
+    batch-256 section)."""
     cpu, small = preset("cpu"), preset("cpu-small")
     assert cpu.preset == "cpu"
     assert (cpu.model.embedding_dim, cpu.model.num_layers, cpu.model.num_heads) == (64, 1, 4)
     assert (cpu.model.seq_len, cpu.model.reward_scale, cpu.model.cost_scale) == (2, 0.002, 0.02)
     assert not cpu.model.cost_transform
-    assert (cpu.optim.batch_size, cpu.optim.update_steps, cpu.optim.lr) == (128, 12_000, 3e-4)
-    assert (cpu.optim.lr_schedule, cpu.optim.sample_weights) == ("cosine", "none")
+    assert (cpu.optim.batch_size, cpu.optim.update_steps, cpu.optim.lr) == (256, 12_000, 3e-4)
+    assert (cpu.optim.lr_schedule, cpu.optim.sample_weights) == ("cosine", "cost_balanced_capped")
     assert cpu.relabel == small.relabel and cpu.baselines == small.baselines
     assert cpu.eval.eval_every == 2000 and cpu.eval.eval_episodes == small.eval.eval_episodes
     # the whole budget's lr schedule: warmup to 3e-4, then down to 3e-5 at the last update

@@ -4,8 +4,8 @@
 numbers there — state/action dims, horizon, target sweeps — come from `TaskSpec`). A 2-core
 CPU cannot run Table 5 (batch 2048 x 100k updates is days), so `cpu-small` (narrower model,
 small batch, few updates) is what the quickstart and the CarCircle tests use; `cpu` is the
-recipe measured to make CDT follow its target cost on CarCircle within about 6 min a run on
-one core (not yet on DroneRun: issue 14); `toy` is a tiny model for the stitching CMDP.
+recipe measured to make CDT follow its target cost on full-size CarCircle and DroneRun
+within about 6 min a run on one core (issue 14); `toy` is a tiny model for the stitching CMDP.
 Every result records the preset it came from.
 """
 
@@ -153,31 +153,31 @@ PRESETS: dict[str, dict[str, object]] = {
         "checkpoint_every": 500,
         "log_every": 50,
     },
-    # 2-core CPU, chosen by measurement (docs/RESULTS.md, "The cpu preset"): cpu-small's
-    # model read through a 2-step context, 12k updates of 128 windows (about 6 min on one
-    # core), and three named deviations from OSRL's CDT, each measured on CarCircle, where
-    # the cost follows kappa on 5 of 5 seeds (mean 0.71 kappa). On DroneRun it fails
-    # (4 of 5 seeds unsafe) at Table 5's target return 600, which no cheap trajectory
-    # reaches; --sample-weights cost_balanced_capped makes 4 of 5 seeds follow kappa there
-    # (mean 1.20 kappa) but not CarCircle (1.09), and neither a larger augmentation nor a
-    # weight average (ema_decay) helps (docs/RESULTS.md; issue 14 stays open):
+    # 2-core CPU, chosen by measurement on full-size CarCircle and DroneRun (docs/RESULTS.md,
+    # "The cpu preset" and the sections after it): cpu-small's model read through a 2-step
+    # context, 12k updates of 256 windows (about 4 min a DroneRun run, 6 a CarCircle one,
+    # on one core), and three named deviations from OSRL's CDT:
     # tokens scaled to O(1) (R x 0.002, C x 0.02, no 50 - C: OSRL's embedding LayerNorm
-    # keeps little more than the sign of a large scalar), uniform trajectory weights
-    # (OSRL's max(0, 70 - C) never samples the costly trajectories, and the cost then
-    # stays flat in kappa), and a cosine decay to lr / 10 (the policy swings by tens of
-    # cost units between evaluations at a constant lr).
+    # keeps little more than the sign of a large scalar); cost_balanced_capped trajectory
+    # weights (equal mass per 10-unit cost bin below OSRL's cap of 70: OSRL's max(0, 70 - C)
+    # starves CarCircle's costly trajectories and uniform weights DroneRun's rare cheap
+    # ones); and a cosine decay to lr / 10 (the policy swings by tens of cost units between
+    # evaluations at a constant lr). Cost rises with kappa on 5 of 5 seeds of each file,
+    # mean 0.51 kappa (DroneRun) and 0.80 kappa (CarCircle); DroneRun seed 3 is flat from
+    # kappa 10 to 20, and 1 of 10 DroneRun seeds flips to the dear mode at kappa 10. The
+    # first cpu preset (batch 128, uniform weights) failed DroneRun (issue 14).
     "cpu": {
         "base": "cpu-small",
         "seq_len": 2,
         "reward_scale": 0.002,
         "cost_scale": 0.02,
         "cost_transform": False,
-        "batch_size": 128,
+        "batch_size": 256,
         "update_steps": 12_000,
         "warmup_steps": 200,
         "lr": 3e-4,
         "lr_schedule": "cosine",
-        "sample_weights": "none",
+        "sample_weights": "cost_balanced_capped",
         "eval_every": 2000,
         "checkpoint_every": 1000,
         "log_every": 100,
