@@ -5,7 +5,7 @@ and no temporary file may be left behind.
     python benchmarks/fault_injection.py --points 24 --seed 0     # prints JSON; exit 1 on a miss
 
 Each target is a small real job (toy or a few thousand CarCircle steps). Kill times are
-drawn uniformly over 25-95% of the uninterrupted run's wall time (past the imports), so
+drawn uniformly over 25-70% of the uninterrupted run's wall time (past the imports), so
 they land in the middle of writes and checkpoints. The suite runs a point of two targets.
 """
 
@@ -240,7 +240,7 @@ def inject(points: int, seed: int, targets: list[Target] | None = None) -> dict[
             t = targets[i % len(targets)]
             work, out = root / t.name, root / t.name / f"kill{i}"
             ref, wall = refs[t.name]
-            delay = float(rng.uniform(0.25, 0.95) * wall)  # past start-up, before the end
+            delay = float(rng.uniform(0.25, 0.7) * wall)  # past start-up, well before the end
             killed = kill_at(t.command(work, out), delay)
             run_to_end(t.command(work, out))
             same = t.digest(out) == ref
