@@ -229,10 +229,17 @@ def resume_check(cfg: TrainConfig, out: Path) -> str | None:
         return None
     _check_same_config(cfg, out)
     if (out / DATA_KEY).exists():
-        value = json.loads((out / DATA_KEY).read_text()).get("content_hash")
-        return str(value) if value else None
+        return recorded_data_hash(out)
     _check_same_dataset_path(cfg, out)  # a run from before the content key
     return None
+
+
+def recorded_data_hash(out: Path) -> str | None:
+    """The content hash of the data the run in `out` started on (None: none recorded)."""
+    if not (out / DATA_KEY).exists():
+        return None
+    value = json.loads((out / DATA_KEY).read_text()).get("content_hash")
+    return str(value) if value else None
 
 
 def run_dataset(run_dir: str | Path, cfg: TrainConfig) -> dict[str, np.ndarray]:
@@ -241,10 +248,7 @@ def run_dataset(run_dir: str | Path, cfg: TrainConfig) -> dict[str, np.ndarray]:
     from cqdt.pipeline import load_checked_dataset
 
     out = Path(run_dir)
-    expect = None
-    if (out / DATA_KEY).exists():
-        expect = json.loads((out / DATA_KEY).read_text()).get("content_hash") or None
-    return load_checked_dataset(cfg, out, expect)[1]
+    return load_checked_dataset(cfg, out, recorded_data_hash(out))[1]
 
 
 def claim_run(cfg: TrainConfig, out: Path, data_hash: str) -> None:
