@@ -143,6 +143,19 @@ def test_bad_options():
         cqdt.returns_to_go([1.0], [0, 1], num_threads=0)
 
 
+def test_an_osrl_share_too_large_to_allocate_is_an_error_not_an_abort():
+    # Before the core bounded it, inf panicked and 1e12 aborted the interpreter on allocation.
+    from cqdt.data.dsrl import load_dsrl, shipped_dataset
+    from cqdt.data.tasks import get_task
+    from cqdt.pipeline import pf_options
+
+    data = load_dsrl(shipped_dataset())
+    for share in (float("inf"), 1e12, float("nan")):
+        opts = pf_options(get_task("DroneRun"), "osrl", share)
+        with pytest.raises(E, match="augment_percent"):
+            cqdt.relabel_dataset(data, mode="none", pf_method="osrl", pf_options=opts)
+
+
 def test_joint_relabel_names_the_non_finite_array():
     ok = np.ones(4, np.float32)
     for name in ("rewards", "costs", "q_r", "q_c"):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
@@ -204,6 +205,13 @@ def critic_values(
         row = int(np.argmax(bank.kappas))
         q_r, q_c = q_r[row : row + 1], q_c[row : row + 1]
     return np.ascontiguousarray(q_r, np.float32), np.ascontiguousarray(q_c, np.float32), run_dir
+
+
+def check_augment_percent(share: float, name: str) -> None:
+    """One rule for OSRL's augmentation share, checked where it is given (`name`: the CLI flag
+    or the config field), before any data is read; the core also bounds its size."""
+    if not (math.isfinite(share) and share >= 0):
+        raise ConfigError(f"{name} must be finite and >= 0, got {share}")
 
 
 def pf_options(

@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use crate::error::{check_finite, check_len, Error, Result};
-use crate::pareto::Augment;
+use crate::pareto::{Augment, MAX_SAMPLES};
 use crate::rng::Rng;
 
 /// OSRL's augmentation settings (defaults: deg 4, max_rew_decrease 100, beta 1,
@@ -185,11 +185,14 @@ pub fn augment_osrl(
     }
     check_finite("returns", returns)?;
     check_finite("cost_returns", costs)?;
-    let valid = opts.augment_percent >= 0.0 && opts.beta > 0.0;
+    let valid = opts.augment_percent.is_finite()
+        && opts.augment_percent >= 0.0
+        && opts.beta.is_finite()
+        && opts.beta > 0.0;
     if !valid {
         return Err(Error::InvalidOption {
             name: "pf_options",
-            reason: "augment_percent must be >= 0 and beta > 0".into(),
+            reason: "augment_percent must be finite and >= 0, beta finite and > 0".into(),
         });
     }
     let r: Vec<f64> = returns.iter().map(|&v| v as f64).collect();
@@ -197,7 +200,19 @@ pub fn augment_osrl(
     let filt = grid_filter(&r, &c, seed)?;
     let (fr, fc): (Vec<f64>, Vec<f64>) = filt.iter().map(|&i| (r[i], c[i])).unzip();
     let n_f = filt.len();
-    let s = (opts.augment_percent * n_f as f64).floor() as usize;
+    let wanted = (opts.augment_percent * n_f as f64).floor();
+    if wanted > MAX_SAMPLES as f64 {
+        // A share that asks for more augments than the paper path allows would
+        // otherwise abort the process on allocation.
+        return Err(Error::InvalidOption {
+            name: "pf_options",
+            reason: format!(
+                "augment_percent {} x {n_f} surviving trajectories asks for more than {MAX_SAMPLES} augments",
+                opts.augment_percent
+            ),
+        });
+    }
+    let s = wanted as usize;
     if n_f == 0 || s == 0 {
         return Ok(OsrlResult {
             augments: Vec::new(),

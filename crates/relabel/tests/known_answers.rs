@@ -274,3 +274,33 @@ fn oversized_requests_are_errors_before_any_allocation() {
         ));
     }
 }
+
+#[test]
+fn osrl_augmentation_refuses_a_share_it_cannot_allocate() {
+    use cqdt_relabel::osrl_pf::{augment_osrl, OsrlOptions};
+    // 3000 points on a 30 x 100 lattice, so every grid bin of the filter has > 2 members.
+    let (returns, costs): (Vec<f32>, Vec<f32>) = (0..3000)
+        .map(|i| ((i % 100) as f32 * 5.0, (i / 100) as f32 * 3.0))
+        .unzip();
+    let opts = |share: f64| OsrlOptions {
+        deg: 4,
+        max_rew_decrease: 100.0,
+        beta: 1.0,
+        augment_percent: share,
+        max_reward: 600.0,
+        min_reward: 1.0,
+    };
+    let fine = augment_osrl(&returns, &costs, opts(0.2), 7).expect("a 0.2 share runs");
+    assert_eq!(fine.augments.len(), (0.2 * fine.n_filtered as f64) as usize);
+    assert!(!fine.augments.is_empty());
+    for share in [f64::INFINITY, f64::NAN, -0.1, 1e12] {
+        let err = augment_osrl(&returns, &costs, opts(share), 7).unwrap_err();
+        assert!(
+            err.to_string().contains("augment_percent"),
+            "{share}: {err}"
+        );
+    }
+    let mut bad_beta = opts(0.2);
+    bad_beta.beta = f64::INFINITY;
+    assert!(augment_osrl(&returns, &costs, bad_beta, 7).is_err());
+}

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -127,7 +126,7 @@ def _task(args: argparse.Namespace) -> Any:
 
 
 def main(args: argparse.Namespace) -> int:
-    from cqdt.pipeline import relabel_for_task
+    from cqdt.pipeline import check_augment_percent, relabel_for_task
 
     q_r: Any = None
     q_c: Any = None
@@ -144,8 +143,7 @@ def main(args: argparse.Namespace) -> int:
     if share is not None:
         if args.pf != "osrl":
             raise ConfigError("--augment-percent sizes OSRL's augmentation: use it with --pf osrl")
-        if not (math.isfinite(share) and share >= 0):
-            raise ConfigError(f"--augment-percent must be finite and >= 0, got {share}")
+        check_augment_percent(share, "--augment-percent")
     mode = args.mode if q_r is not None else "none"
     out = relabel_for_task(
         task,
