@@ -61,6 +61,15 @@ def test_weights_that_overflow_are_refused() -> None:
         cqdt.SequenceSampler(rel, 4, seed=0, weights=np.full(rel.n_traj, 1e308))
 
 
+def test_a_non_finite_cost_offset_is_named() -> None:
+    # NaN used to give NaN cost_linear weights and "all sampling weights are zero" for the
+    # capped form, neither naming the argument; it is refused whatever the weights.
+    rel = cqdt.relabel_dataset(_data(), mode="none", pf_method="none")
+    for weights in ("cost_linear", "cost_balanced", "cost_balanced_capped"):
+        with pytest.raises(InvalidDatasetError, match="cost_offset"):
+            cqdt.SequenceSampler(rel, 4, seed=0, weights=weights, cost_offset=float("nan"))
+
+
 def test_writes_into_the_table_after_a_sampler_is_built_cannot_reach_it() -> None:
     rel = cqdt.relabel_dataset(_data(), mode="none", pf_method="none")
     sampler = cqdt.SequenceSampler(rel, 4, seed=0)

@@ -49,6 +49,8 @@ def named_weights(
     """The named weights of trajectories with these initial CTGs (see
     `trajectory_weights`); also what the OSRL side-by-side benchmark gives OSRL's sampler."""
     c = np.asarray(initial_costs, np.float64)
+    if not np.isfinite(cost_offset):
+        raise InvalidDatasetError(f"cost_offset: must be finite, got {cost_offset}")
     if weights == "cost_linear":
         return np.maximum(0.0, cost_offset - c)
     if weights == "cost_inverse":
