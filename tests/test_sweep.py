@@ -373,3 +373,27 @@ def test_paper_table1_beside_ours() -> None:
         assert len(cells) == len(TASKS)
         got = tuple(sum(c[i] for c in cells) / len(cells) for i in (0, 1))
         assert got == pytest.approx(want, abs=6e-4)
+
+
+def test_a_baseline_critic_banks_key_depends_only_on_what_its_run_reads(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # QDT's CQL bank (and BCQL-/BEARL-CDT's) was keyed on the whole TrainConfig, so a
+    # field added to it retrained every such bank; now only the run's own fields count.
+    from cqdt.presets import TrainConfig, preset
+    from cqdt.sweep.plan import critics_key
+
+    base = preset("cpu", task="DroneRun", algo="qdt")
+    key = critics_key(base, "h", 0)
+    flat = TrainConfig.flat
+    monkeypatch.setattr(TrainConfig, "flat", lambda self: {**flat(self), "a_new_field": 1})
+    assert critics_key(base, "h", 0) == key
+    monkeypatch.undo()
+    for cdt_only in ({"batch_size": 64}, {"lr": 1e-4}, {"sample_weights": "none"}):
+        assert critics_key(base.replace(**cdt_only), "h", 0) == key, cdt_only
+    for own in ({"mlp_lr": 1e-4}, {"update_steps": 100}, {"mlp_hidden": (64, 64)}):
+        assert critics_key(base.replace(**own), "h", 0) != key, own
+    assert critics_key(base, "other data", 0) != key and critics_key(base, "h", 1) != key
+    cpq = preset("cpu", task="DroneRun", algo="cqdt")
+    assert critics_key(cpq, "h", 0) != key
+    assert critics_key(cpq.replace(batch_size=64), "h", 0) == critics_key(cpq, "h", 0)

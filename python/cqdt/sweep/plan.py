@@ -31,6 +31,7 @@ from cqdt.data.tasks import get_task
 from cqdt.data.transforms import Variant
 from cqdt.io import atomic_write_text
 from cqdt.pipeline import (
+    BASELINE_CRITIC_FIELDS,
     RELABEL_MODE,
     baseline_critics_config,
     cpq_config,
@@ -100,8 +101,10 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
         "device": cfg.device,
     }
     if critic_algorithm(cfg) != "cpq":  # BCQ-L / BEAR-L / CQL critics: their own config
-        baseline = baseline_critics_config(cfg, task, Path(), seed)
-        payload["cpq"] = {k: v for k, v in baseline.flat().items() if k not in ("out", "dataset")}
+        # Only the fields such a run reads: keyed on the whole TrainConfig, a bank was
+        # retrained whenever a field was added or a preset changed a CDT-only setting.
+        flat = baseline_critics_config(cfg, task, Path(), seed).flat()
+        payload["cpq"] = {k: flat[k] for k in BASELINE_CRITIC_FIELDS if k != "dataset"}
     text = json.dumps(payload, sort_keys=True, default=str)
     return hashlib.blake2b(text.encode(), digest_size=8).hexdigest()
 
