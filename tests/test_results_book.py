@@ -54,11 +54,15 @@ def _labels(algo: str, seed: int, **more: str) -> dict[str, str]:
 
 def test_seed_table_against_hand_computed_figures(tmp_path: Path) -> None:
     exp = tmp_path / "exp"
-    # cdt: per-run means (0.5, 0.6) and (0.7, 1.0) -> 0.600 ± 0.100 / 0.80 ± 0.20, safe
-    _run(exp, "a", _labels("cdt", 0), [(1, 10, 0, 0, 0.4, 0.5), (1, 20, 0, 0, 0.6, 0.7)])
-    _run(exp, "b", _labels("cdt", 1), [(1, 10, 0, 0, 0.6, 0.9), (1, 20, 0, 0, 0.8, 1.1)])
-    _run(exp, "c", _labels("cqdt", 1), [(1, 10, 0, 0, 0.9, 1.5)])  # seed 0 missing; unsafe
-    _run(exp, "d", _labels("bc-all", 0), [(1, 10, 0, 0, 0.1, 0.2)])  # not in the paper
+    # cdt: per-run means (0.5, 0.6) and (0.7, 1.0) -> 0.600 ± 0.100 / 0.80 ± 0.20, safe;
+    # every run at Table 1's κ = 10 / 20 / 40, so the paper's figures sit beside them
+    def at_limits(*cells: tuple[float, float]) -> list[tuple[float, ...]]:
+        return [(1, k, 0, 0, r, c) for k, (r, c) in zip((10, 20, 40), cells, strict=True)]
+
+    _run(exp, "a", _labels("cdt", 0), at_limits((0.4, 0.5), (0.6, 0.7), (0.5, 0.6)))
+    _run(exp, "b", _labels("cdt", 1), at_limits((0.6, 0.9), (0.8, 1.1), (0.7, 1.0)))
+    _run(exp, "c", _labels("cqdt", 1), at_limits(*[(0.9, 1.5)] * 3))  # seed 0 missing; unsafe
+    _run(exp, "d", _labels("bc-all", 0), at_limits(*[(0.1, 0.2)] * 3))  # not in the paper
     index = _book(tmp_path, "Before.\n\n<!-- tables -->\n\nAfter.\n", 'provenance = "by hand"\n')
     out, text = render_book(index)
     assert out == tmp_path / "OUT.md"

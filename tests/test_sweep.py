@@ -375,6 +375,24 @@ def test_paper_table1_beside_ours() -> None:
         assert got == pytest.approx(want, abs=6e-4)
 
 
+def test_the_papers_table1_sits_only_beside_runs_at_its_limits() -> None:
+    # Table 1 averages κ = 10 / 20 / 40: beside a stitching run at κ = 120 it misleads.
+    from cqdt.sweep.book import seed_table
+    from cqdt.sweep.report import RunResult
+
+    def run(algo: str, seed: int, kappas: tuple[float, ...]) -> RunResult:
+        labels = {"task": "DroneRun", "dataset": "original", "algo": algo, "seed": str(seed)}
+        rows = [{"kappa": k, "norm_reward": 0.5, "norm_cost": 0.5} for k in kappas]
+        return RunResult(labels, "kappas", rows)
+
+    for kappas, shown in (((10.0, 20.0, 40.0), True), ((120.0,), False), ((10.0, 20.0), False)):
+        results = [run(a, s, kappas) for a in ("cdt", "cqdt") for s in (0, 1)]
+        assert ("## The paper's Table 1" in render(results)[0]) is shown, kappas
+        table = seed_table(results, "DroneRun", "original")
+        assert ("the paper's" in table.splitlines()[0]) is shown, kappas
+        assert ("0.630 / 0.79" in table) is shown  # CDT's DroneRun cell
+
+
 def test_a_baseline_critic_banks_key_depends_only_on_what_its_run_reads(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

@@ -36,6 +36,7 @@ from cqdt.sweep.report import (
     RunResult,
     _order,
     _stats,
+    at_table1_kappas,
     by_variant,
     critics_section,
     eval_files,
@@ -55,13 +56,16 @@ INDEX_KEYS = frozenset({"out", "intro", "section"})
 def seed_table(results: Sequence[RunResult], task: str, dataset: str) -> str:
     """One row per method of `task` on `dataset` (Markdown): each seed's normalized
     (reward / cost) averaged over its limits, the mean ± std, and the paper's figure (on
-    the original data only). Bold: the best mean reward among methods of mean cost <= 1."""
+    the original data at Table 1's limits only). Bold: the best mean reward among methods
+    of mean cost <= 1."""
     scores: dict[str, dict[str, tuple[float, float]]] = defaultdict(dict)
+    included = []
     for r in results:
         if r.eval_targets in KAPPA_TARGETS and (r.labels["task"], r.labels["dataset"]) == (
             task,
             dataset,
         ):
+            included.append(r)
             if r.labels["seed"] in scores[r.method]:
                 raise ConfigError(
                     f"two runs of {r.method} on {task} ({dataset}) with seed "
@@ -75,7 +79,7 @@ def seed_table(results: Sequence[RunResult], task: str, dataset: str) -> str:
     }
     safe = [m for m, (_, cost) in stats.items() if cost[0] <= 1.0]
     best = max(safe, key=lambda m: stats[m][0][0]) if safe else None
-    paper = dataset == "original" and task in TASKS
+    paper = dataset == "original" and task in TASKS and at_table1_kappas(included)
     head = ["method", *(f"seed {s}" for s in seeds), "mean ± std (reward / cost)"]
     head += ["the paper's"] if paper else []
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

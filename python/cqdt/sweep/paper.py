@@ -12,6 +12,10 @@ from collections.abc import Sequence
 
 TASKS = ("CarCircle", "CarRun", "AntRun", "DroneCircle", "DroneRun")
 
+#: Table 1's cost limits: its figures average these three, so they sit beside runs
+#: evaluated at exactly these (not beside a stitching run at κ = 120).
+TABLE1_KAPPAS = frozenset({10.0, 20.0, 40.0})
+
 #: method -> (paper's name, ((reward, cost) per task in TASKS order)).
 TABLE1: dict[str, tuple[str, tuple[tuple[float, float], ...]]] = {
     "bc-safe": ("BC-Safe*", ((0.50, 0.84), (0.94, 0.22), (0.65, 1.09), (0.56, 0.57), (0.28, 0.74))),

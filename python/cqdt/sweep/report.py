@@ -27,7 +27,7 @@ import numpy as np
 
 from cqdt.errors import ConfigError
 from cqdt.io import atomic_write_text
-from cqdt.sweep.paper import paper_table1
+from cqdt.sweep.paper import TABLE1_KAPPAS, paper_table1
 from cqdt.train_parts import KAPPA_TARGETS
 
 AXES = ("task", "dataset", "algo", "seed")
@@ -57,6 +57,16 @@ class RunResult:
             float(np.mean([r["norm_reward"] for r in self.rows])),
             float(np.mean([r["norm_cost"] for r in self.rows])),
         )
+
+
+def at_table1_kappas(results: Sequence[RunResult]) -> bool:
+    """Whether the κ-target runs among `results` were all evaluated at Table 1's limits,
+    the only case in which the paper's Table 1 figures compare with them."""
+    runs = [r for r in results if r.eval_targets in KAPPA_TARGETS]
+    def limits(run: RunResult) -> set[float]:
+        return {float(x.get("kappa", x.get("target_cost", float("nan")))) for x in run.rows}
+
+    return bool(runs) and all(limits(r) == TABLE1_KAPPAS for r in runs)
 
 
 def eval_files(root: Path) -> list[Path]:
@@ -281,7 +291,7 @@ def render(results: Sequence[RunResult]) -> tuple[str, list[dict[str, Any]], lis
     for dataset in datasets:
         parts.append(f"## Table 1 layout: dataset `{dataset}`\n\n{table1(summaries, dataset)}")
     paper = paper_table1(sorted({s.method for s in summaries}), sorted({s.task for s in summaries}))
-    if paper:
+    if paper and at_table1_kappas(results):
         parts.append(
             "## The paper's Table 1, for the same methods and tasks\n\n"
             "Copied from the paper (DSRL's datasets, Table 5's budget, 20 episodes, 3 seeds;"
