@@ -54,6 +54,7 @@ def _labels(algo: str, seed: int, **more: str) -> dict[str, str]:
 
 def test_seed_table_against_hand_computed_figures(tmp_path: Path) -> None:
     exp = tmp_path / "exp"
+
     # cdt: per-run means (0.5, 0.6) and (0.7, 1.0) -> 0.600 ± 0.100 / 0.80 ± 0.20, safe;
     # every run at Table 1's κ = 10 / 20 / 40, so the paper's figures sit beside them
     def at_limits(*cells: tuple[float, float]) -> list[tuple[float, ...]]:

@@ -63,6 +63,7 @@ def at_table1_kappas(results: Sequence[RunResult]) -> bool:
     """Whether the κ-target runs among `results` were all evaluated at Table 1's limits,
     the only case in which the paper's Table 1 figures compare with them."""
     runs = [r for r in results if r.eval_targets in KAPPA_TARGETS]
+
     def limits(run: RunResult) -> set[float]:
         return {float(x.get("kappa", x.get("target_cost", float("nan")))) for x in run.rows}
 
