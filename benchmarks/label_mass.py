@@ -1,0 +1,104 @@
+"""Where a training table's sampling mass sits by cost label, against what its trajectories
+really cost: the diagnosis of CQDT's unsafety at low κ.
+
+For each recipe (CDT; CQDT; CQDT with OSRL's augmentation; CQDT without augmentation) it
+builds the exact table a `cqdt train` run would train on (`cqdt.pipeline.prepare`, with a
+finished critic bank), weighs its trajectories with the run's `sample_weights`, and reports,
+for each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of
+that mass lies on trajectories whose true episode cost is > κ. A label <= κ is what the
+policy is conditioned on when it is asked for κ; mass there on dearer trajectories teaches
+it that dear behaviour fits a cheap limit.
+
+Usage: python benchmarks/label_mass.py --task DroneRun --dataset data/DroneRun.hdf5 \
+           --critics runs/t1-dr-cpu/critics/DroneRun-original-4e75185680046768 --out mass.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cqdt.data.trajectories import trajectory_returns
+from cqdt.pipeline import prepare
+from cqdt.presets import preset
+from cqdt.sampler import trajectory_weights
+
+RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
+    "cdt": ("cdt", {}),
+    "cqdt": ("cqdt", {}),
+    "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
+    "cqdt, no augmentation": ("cqdt", {"pf": False}),
+}
+
+
+def label_mass(
+    label_c0: np.ndarray, true_cost: np.ndarray, weights: np.ndarray, kappa: float
+) -> dict[str, float]:
+    """Mass with label <= κ, the share of it on trajectories dearer than κ, their mean true
+    cost, and the same counted by trajectories (weights: any non-negative, not all zero)."""
+    w = weights / weights.sum()
+    low = label_c0 <= kappa
+    dear = low & (true_cost > kappa)
+    mass = float(w[low].sum())
+    return {
+        "mass": mass,
+        "dear_share_of_mass": float(w[dear].sum() / mass) if mass > 0 else 0.0,
+        "mean_true_cost": float((w[low] * true_cost[low]).sum() / mass) if mass > 0 else 0.0,
+        "trajectories": int(low.sum()),
+        "dear_trajectories": int(dear.sum()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", required=True)
+    parser.add_argument("--dataset", required=True)
+    parser.add_argument("--critics", required=True, help="a finished CPQ bank (run folder)")
+    parser.add_argument("--preset", default="cpu")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--kappas", type=float, nargs="+", default=[10.0, 20.0, 40.0])
+    parser.add_argument("--out", required=True, help="JSON file")
+    args = parser.parse_args()
+    report: dict[str, Any] = {"task": args.task, "preset": args.preset, "recipes": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, (algo, extra) in RECIPES.items():
+            cfg = preset(
+                args.preset,
+                task=args.task,
+                algo=algo,
+                dataset=args.dataset,
+                seed=args.seed,
+                critics_dir=args.critics if algo == "cqdt" else "",
+                out=tmp,
+                **extra,
+            )
+            data = prepare(cfg, Path(tmp), quiet=True)
+            table = data.relabeled
+            _, costs = trajectory_returns(data.dataset)
+            true_cost = costs[table.source]
+            scheme = cfg.optim.sample_weights
+            w = (
+                np.ones(table.n_traj)
+                if scheme == "none"
+                else trajectory_weights(table, scheme).astype(np.float64)
+            )
+            label_c0 = table.initial_costs()
+            rows = {f"{k:g}": label_mass(label_c0, true_cost, w, k) for k in args.kappas}
+            negative = float(w[label_c0 < 0].sum() / w.sum())  # bins the data never had
+            report["recipes"][name] = {
+                "trajectories": table.n_traj,
+                "weights": scheme,
+                "negative_label_mass": negative,
+                **rows,
+            }
+            print(name, f"negative labels {negative:.3f}", json.dumps(rows), flush=True)
+    Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
