@@ -126,6 +126,44 @@ def test_cost_balanced_weights_give_every_cost_bin_equal_mass():
     assert abs((b["episode_cost"] < 10).mean() - 1 / n_cheap_bins) < 0.03
 
 
+def test_true_costs_are_the_copied_trajectories_episode_costs():
+    # Slow reference: each output trajectory's raw steps, summed in a Python loop.
+    for seed in range(4):
+        _, data = _data(seed, n_traj=25, max_len=9)
+        got = data.true_costs()
+        ref = [float(data.costs[data.offsets[j] : data.offsets[j + 1]].sum()) for j in data.source]
+        np.testing.assert_allclose(got, ref, rtol=1e-6)
+        assert got.shape == (data.n_traj,)
+
+
+def test_weights_on_true_costs_draw_an_understated_copy_as_its_original():
+    # Joint relabeling with critics whose Q_c is negative writes CTG labels below 0 on copies
+    # of trajectories that really cost 20: label-based balanced weights open a bin for them
+    # (the DroneRun ablations at the cpu preset), true-cost weights do not.
+    rng = np.random.default_rng(6)
+    d = random_dataset(rng, n_traj=20, min_len=4, max_len=4)
+    d["costs"] = np.full(80, 5.0, np.float32)  # every episode costs 20
+    d["rewards"] = np.ones(80, np.float32)
+    q_r = np.full((1, 80), 100.0, np.float32)  # raises every RTG
+    q_c = np.full((1, 80), -30.0, np.float32)
+    data = cqdt.relabel_dataset(d, q_r, q_c, mode="joint", pf_method="none")
+    labels = data.initial_costs()
+    assert data.n_traj == 40 and (labels[data.kind != 0] < 0).all()
+    np.testing.assert_allclose(data.true_costs(), 20.0)
+    by_label = trajectory_weights(data, "cost_balanced")
+    by_true = trajectory_weights(data, "cost_balanced", basis="true")
+    # By label: two bins ([-30, -20) and [20, 30)) of 20 each, 1/20 a trajectory; by true
+    # cost: one bin of 40, so a copy is drawn exactly as often as an original.
+    np.testing.assert_allclose(by_label, 1 / 20)
+    np.testing.assert_allclose(by_true, 1 / 40)
+    capped = trajectory_weights(data, "cost_balanced_capped", basis="true")
+    np.testing.assert_allclose(capped, 1 / 40)
+    b = cqdt.SequenceSampler(data, 2, seed=0, weights="cost_linear", weights_basis="true")
+    np.testing.assert_allclose(b.sample(8)["mask"], 1.0)
+    with pytest.raises(cqdt.InvalidDatasetError, match="basis"):
+        trajectory_weights(data, "cost_balanced", basis="labels")  # type: ignore[arg-type]
+
+
 def test_sampler_bad_options():
     _, data = _data()
     with pytest.raises(cqdt.InvalidDatasetError, match="K"):

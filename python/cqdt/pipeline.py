@@ -327,5 +327,10 @@ def make_sampler(data: TrainingData, cfg: TrainConfig, seed: int) -> Any:
     opt = cfg.optim
     weights = None if opt.sample_weights == "none" else opt.sample_weights
     return SequenceSampler(
-        data.relabeled, cfg.model.seq_len, seed=seed, weights=weights, window=opt.window
+        data.relabeled,
+        cfg.model.seq_len,
+        seed=seed,
+        weights=weights,
+        window=opt.window,
+        weights_basis=opt.weights_basis,
     )

@@ -79,6 +79,12 @@ class RelabeledDataset:
         """CTG at step 0 of each output trajectory (its cost label C(τ))."""
         return np.asarray(self.ctg_labels[self.label_start] + self.delta_ctg)
 
+    def true_costs(self) -> np.ndarray:
+        """Episode cost of the raw trajectory each output trajectory copies (what its
+        actions really cost, whatever its labels say)."""
+        per_raw = np.add.reduceat(self.costs.astype(np.float64), self.offsets[:-1])
+        return np.asarray(per_raw[self.source])
+
     def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
         """The full (RTG, CTG) label sequences of output trajectory `j`."""
         if not 0 <= j < self.n_traj:

@@ -69,8 +69,15 @@ def named_weights(
     )
 
 
+WeightsBasis = Literal["label", "true"]
+
+
 def trajectory_weights(
-    data: RelabeledDataset, weights: Weights, *, cost_offset: float = OSRL_COST_OFFSET
+    data: RelabeledDataset,
+    weights: Weights,
+    *,
+    cost_offset: float = OSRL_COST_OFFSET,
+    basis: WeightsBasis = "label",
 ) -> np.ndarray | None:
     """Per-trajectory sampling weights. "cost_linear" is OSRL's default max(0, 70 − C_j),
     "cost_inverse" its 1/(C_j + 10), with C_j the trajectory's (relabeled) initial CTG.
@@ -78,11 +85,19 @@ def trajectory_weights(
     mass, split evenly among its trajectories, so every cost level a target may ask for is
     seen as often as any other, however rare it is in the data; "cost_balanced_capped" does
     the same within the support of OSRL's weights (C_j < `cost_offset`) and never draws a
-    dearer trajectory. None means uniform over trajectories."""
+    dearer trajectory. None means uniform over trajectories.
+
+    `basis` (named weights only): "label" reads C_j as above; "true" (a deviation) reads
+    the episode cost of the raw trajectory that j copies, so a relabeled copy whose CTG
+    label understates its cost is drawn as often as the trajectory it copies, not as a
+    member of a rare cheap bin (docs/RESULTS.md, the DroneRun ablations at the cpu preset)."""
+    if basis not in ("label", "true"):
+        raise InvalidDatasetError(f"basis: expected 'label' or 'true', got {basis!r}")
     if weights is None:
         return None
     if isinstance(weights, str):
-        return named_weights(data.initial_costs(), weights, cost_offset=cost_offset)
+        costs = data.initial_costs() if basis == "label" else data.true_costs()
+        return named_weights(costs, weights, cost_offset=cost_offset)
     w = vector("weights", weights, np.float64, data.n_traj)
     with np.errstate(over="ignore"):  # an overflowing sum is what is being checked
         total = w.sum()
@@ -114,6 +129,7 @@ class SequenceSampler:
         weights: Weights = None,
         window: Literal["full", "osrl"] = "full",
         cost_offset: float = OSRL_COST_OFFSET,
+        weights_basis: WeightsBasis = "label",
         num_threads: int | None = None,
     ) -> None:
         context_len = integer("context_len (K)", context_len, minimum=1)
@@ -124,7 +140,7 @@ class SequenceSampler:
         self.seed = integer("seed", seed) & (2**64 - 1)
         self.window = window
         self.num_threads = threads(num_threads)
-        w = trajectory_weights(data, weights, cost_offset=cost_offset)
+        w = trajectory_weights(data, weights, cost_offset=cost_offset, basis=weights_basis)
         # Rust owns a copy of the trajectory table and the weights, validated once here: a
         # later write into `data.source` or `data.offsets` cannot send the gather out of
         # bounds, nor change what this sampler draws.

@@ -93,6 +93,12 @@ class OptimConfig:
         "(a deviation): equal mass per 10-unit bin of episode cost; cost_balanced_capped: "
         "the same over C < 70 only (OSRL's support); none: uniform",
     )
+    weights_basis: Literal["label", "true"] = field(
+        "label",
+        "what the named sample weights read: each trajectory's initial CTG label, or (a "
+        "deviation) the true cost of the trajectory it copies, so relabeled copies with "
+        "understated CTG labels are not drawn as members of rare cheap bins",
+    )
     window: Literal["osrl", "full"] = field("osrl", "osrl: any start, right-padded; full: no pads")
 
 
