@@ -1,9 +1,10 @@
 """Where a training table's sampling mass sits by cost label, against what its trajectories
 really cost: the diagnosis of CQDT's unsafety at low κ.
 
-For each recipe (CDT; CQDT; CQDT with OSRL's augmentation; CQDT without augmentation) it
-builds the exact table a `cqdt train` run would train on (`cqdt.pipeline.prepare`, with a
-finished critic bank), weighs its trajectories with the run's `sample_weights`, and reports,
+For each recipe (CDT; CQDT; CQDT with OSRL's augmentation; CQDT without augmentation; CQDT
+with its weights on true costs, `--weights-basis true`) it builds the exact table a
+`cqdt train` run would train on (`cqdt.pipeline.prepare`, with a finished critic bank),
+weighs its trajectories with the run's `sample_weights`, and reports,
 for each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of
 that mass lies on trajectories whose true episode cost is > κ. A label <= κ is what the
 policy is conditioned on when it is asked for κ; mass there on dearer trajectories teaches
@@ -33,6 +34,7 @@ RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cqdt": ("cqdt", {}),
     "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
     "cqdt, no augmentation": ("cqdt", {"pf": False}),
+    "cqdt, weights on true cost": ("cqdt", {"weights_basis": "true"}),
 }
 
 
@@ -85,7 +87,7 @@ def main() -> None:
             w = (
                 np.ones(table.n_traj)
                 if scheme == "none"
-                else trajectory_weights(table, scheme).astype(np.float64)
+                else trajectory_weights(table, scheme, basis=cfg.optim.weights_basis)
             )
             label_c0 = table.initial_costs()
             rows = {f"{k:g}": label_mass(label_c0, true_cost, w, k) for k in args.kappas}
