@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from cqdt.data.trajectories import trajectory_returns
 from cqdt.pipeline import prepare
 from cqdt.presets import preset
 from cqdt.sampler import trajectory_weights
@@ -79,10 +78,8 @@ def main() -> None:
                 out=tmp,
                 **extra,
             )
-            data = prepare(cfg, Path(tmp), quiet=True)
-            table = data.relabeled
-            _, costs = trajectory_returns(data.dataset)
-            true_cost = costs[table.source]
+            table = prepare(cfg, Path(tmp), quiet=True).relabeled
+            true_cost = table.true_costs()
             scheme = cfg.optim.sample_weights
             w = (
                 np.ones(table.n_traj)

@@ -134,6 +134,8 @@ def test_true_costs_are_the_copied_trajectories_episode_costs():
         ref = [float(data.costs[data.offsets[j] : data.offsets[j + 1]].sum()) for j in data.source]
         np.testing.assert_allclose(got, ref, rtol=1e-6)
         assert got.shape == (data.n_traj,)
+        original = data.kind == 0  # an original's label is its true cost, to the bit
+        np.testing.assert_array_equal(got[original], data.initial_costs()[original])
 
 
 def test_weights_on_true_costs_draw_an_understated_copy_as_its_original():

@@ -81,9 +81,9 @@ class RelabeledDataset:
 
     def true_costs(self) -> np.ndarray:
         """Episode cost of the raw trajectory each output trajectory copies (what its
-        actions really cost, whatever its labels say)."""
-        per_raw = np.add.reduceat(self.costs.astype(np.float64), self.offsets[:-1])
-        return np.asarray(per_raw[self.source])
+        actions really cost, whatever its labels say): label set 0's CTG at its first step,
+        the core's own suffix sum, so a copy and its original read the same number."""
+        return np.asarray(self.ctg_labels[self.offsets[self.source]])
 
     def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
         """The full (RTG, CTG) label sequences of output trajectory `j`."""
