@@ -4,7 +4,7 @@ with errors that name the field. Inputs are never modified."""
 from __future__ import annotations
 
 import operator
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -29,7 +29,7 @@ def _cast(name: str, value: Any, dtype: npt.DTypeLike) -> np.ndarray:
         return np.ascontiguousarray(arr != 0)
     if np.dtype(dtype).kind in "iu" and arr.dtype.kind in "fc":
         flat = arr.reshape(-1)
-        info = np.iinfo(np.dtype(dtype))
+        info = np.iinfo(cast(Any, dtype))
         with np.errstate(invalid="ignore"):
             bad = np.flatnonzero(
                 ~np.isfinite(flat)

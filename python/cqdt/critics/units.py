@@ -39,7 +39,8 @@ def horizon_factor(
         weight = np.where(ends_terminal, finite, 1.0 / (1.0 - gamma))
     else:
         weight = finite
-    return remaining / weight
+    out: np.ndarray = remaining / weight
+    return out
 
 
 def to_rtg_units(

@@ -59,7 +59,8 @@ class RunningNorm:
         self.var, self.count = m2 / total, total
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10.0, 10.0)
+        out: np.ndarray = np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10.0, 10.0)
+        return out
 
     def state(self) -> dict[str, Any]:
         return {"mean": self.mean.tolist(), "var": self.var.tolist(), "count": self.count}
