@@ -26,17 +26,27 @@ def rtg_ref(values, offsets):
     return out
 
 
-def algorithm2_ref(r, c, qr, qc, mode="joint"):
-    """Algorithm 2 for one trajectory, 1-based as printed: R'[T+1] = C'[T+1] = 0."""
+def algorithm2_ref(r, c, qr, qc, mode="joint", ctg_floor="none"):
+    """Algorithm 2 for one trajectory, 1-based as printed: R'[T+1] = C'[T+1] = 0.
+
+    `ctg_floor` (the project's deviation): Q_c counts as at least 0 ("zero") or as at least
+    the trajectory's own cost-to-go at s_t ("own"), P[t] below.
+    """
     T = len(r)
     R = [np.float32(0.0)] * (T + 2)
     C = [np.float32(0.0)] * (T + 2)
+    P = [np.float32(0.0)] * (T + 2)  # plain suffix sums of the costs
     # 1-based views: r1[t] = r[t-1]
     for t in range(T + 1, 1, -1):
         R[t - 1] = np.float32(np.float32(r[t - 2]) + R[t])
         C[t - 1] = np.float32(np.float32(c[t - 2]) + C[t])
+        P[t - 1] = np.float32(np.float32(c[t - 2]) + P[t])
         if t <= T:  # a critic value exists at s_t (no state after the last step)
             vr, vc = np.float32(qr[t - 1]), np.float32(qc[t - 1])
+            if ctg_floor == "zero":
+                vc = max(vc, np.float32(0.0))
+            elif ctg_floor == "own":
+                vc = max(vc, P[t])
             if mode == "joint":
                 if vc <= C[t] and vr >= R[t]:
                     R[t - 1] = np.float32(np.float32(r[t - 2]) + vr)
@@ -49,11 +59,13 @@ def algorithm2_ref(r, c, qr, qc, mode="joint"):
     return np.array(R[1 : T + 1], np.float32), np.array(C[1 : T + 1], np.float32)
 
 
-def relabel_all_ref(rewards, costs, q_r, q_c, offsets, mode="joint"):
+def relabel_all_ref(rewards, costs, q_r, q_c, offsets, mode="joint", ctg_floor="none"):
     rtg = np.zeros(len(rewards), np.float32)
     ctg = np.zeros(len(rewards), np.float32)
     for a, b in zip(offsets[:-1], offsets[1:], strict=True):
-        rtg[a:b], ctg[a:b] = algorithm2_ref(rewards[a:b], costs[a:b], q_r[a:b], q_c[a:b], mode)
+        rtg[a:b], ctg[a:b] = algorithm2_ref(
+            rewards[a:b], costs[a:b], q_r[a:b], q_c[a:b], mode, ctg_floor
+        )
     return rtg, ctg
 
 

@@ -34,6 +34,8 @@ def test_cdt_pipeline_uses_osrl_pf_and_no_relabel(tmp_path: Path) -> None:
 def test_separate_needs_cqdt_and_presets_are_checked(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cqdt only"):
         prepare(preset("toy", task="toy", algo="cdt", separate=True), tmp_path)
+    with pytest.raises(ConfigError, match="--ctg-floor .* cqdt only"):
+        prepare(preset("toy", task="toy", algo="qdt", ctg_floor="own"), tmp_path)
     with pytest.raises(ConfigError, match="unknown TrainConfig preset 'gpu-huge'"):
         preset("gpu-huge")
     with pytest.raises(ConfigError, match="unknown TrainConfig fields"):
@@ -159,6 +161,36 @@ def test_keep_unchanged_decides_whether_untouched_copies_join_the_data(
         assert data.stats["relabeled_steps"] == 0
         counts[keep] = data.relabeled.n_traj
     assert counts[True] == 2 * counts[False] == 2 * 300
+
+
+def test_ctg_floor_reaches_the_relabel_and_keeps_the_ctg_honest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Critics that promise more reward at a negative cost everywhere: the published rule
+    # writes negative CTG labels; under `own` the relabeled CTG is the plain one and the
+    # RTG is still raised, so the floor passes from the config to the Rust core.
+    import cqdt.pipeline as pipeline
+
+    def optimistic(cfg, task, dataset, out, quiet):  # type: ignore[no-untyped-def]
+        n = dataset["rewards"].shape[0]
+        return np.full((2, n), 1e3, np.float32), np.full((2, n), -5.0, np.float32), None
+
+    monkeypatch.setattr(pipeline, "critic_values", optimistic)
+    runs = {}
+    for floor in ("none", "own"):
+        cfg = preset("toy", task="toy", algo="cqdt", pf=False, ctg_floor=floor)
+        runs[floor] = data = prepare(cfg, tmp_path)
+        assert data.stats["ctg_floor"] == floor and data.stats["relabeled_steps"] > 0
+    n = runs["own"].relabeled.rewards.shape[0]
+    for floor, data in runs.items():
+        plain_ctg, new_ctg = data.relabeled.ctg_labels[:n], data.relabeled.ctg_labels[n:]
+        assert (data.relabeled.rtg_labels[n:] > data.relabeled.rtg_labels[:n]).any()
+        if floor == "own":
+            np.testing.assert_array_equal(new_ctg, plain_ctg)
+        else:
+            assert (new_ctg < 0).any()
+    with pytest.raises(ConfigError, match="ctg_floor"):
+        prepare(preset("toy", task="toy", algo="cqdt", ctg_floor="below"), tmp_path)
 
 
 def test_a_run_with_a_weight_average_deploys_the_average(tmp_path: Path) -> None:

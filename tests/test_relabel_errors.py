@@ -133,6 +133,12 @@ def test_bad_options():
         cqdt.relabel_dataset(d, mode="both")  # type: ignore[arg-type]
     with pytest.raises(E, match="pf_method"):
         cqdt.relabel_dataset(d, mode="none", pf_method="x")  # type: ignore[arg-type]
+    with pytest.raises(E, match="ctg_floor: expected one of"):
+        cqdt.relabel_dataset(d, mode="none", ctg_floor="below")  # type: ignore[arg-type]
+    with pytest.raises(E, match="ctg_floor='own' .* needs mode 'joint' or 'separate'"):
+        cqdt.relabel_dataset(d, mode="none", ctg_floor="own")
+    with pytest.raises(E, match="ctg_floor: expected one of"):
+        cqdt.joint_relabel([1.0], [0.0], [0.0], [0.0], [0, 1], ctg_floor="x")  # type: ignore[arg-type]
     with pytest.raises(E, match="pf_samples"):
         cqdt.relabel_dataset(d, mode="none", pf_samples=-1)
     with pytest.raises(E, match="pf_options"):

@@ -45,6 +45,45 @@ def test_algorithm2_hand_worked():
     np.testing.assert_array_equal((rtg, ctg), ([11, 6, 3], [2, 1, 1]))
 
 
+def test_ctg_floors_hand_worked():
+    # The same trajectory with Q_c = -3 at t=1 (a cost critic biased low): the published
+    # rule writes CTG 1 + (-3) = -2; zero counts Q_c as 0 (CTG 1); own as the trajectory's
+    # own cost-to-go at s_1, 1, so its CTG stays the plain 2. The RTG rises to 11 in all.
+    args = ([1, 2, 3], [1, 0, 1], [0, 10, 4], [0, -3, 5], [0, 3])
+    for floor, ctg0 in (("none", -2), ("zero", 1), ("own", 2)):
+        rtg, ctg = cqdt.joint_relabel(*args, ctg_floor=floor)
+        np.testing.assert_array_equal(rtg, [11, 5, 3])
+        np.testing.assert_array_equal(ctg, [ctg0, 1, 1])
+
+
+@pytest.mark.parametrize("ctg_floor", ["zero", "own"])
+@pytest.mark.parametrize("mode", ["joint", "separate"])
+@pytest.mark.parametrize("seed", range(4))
+def test_ctg_floors_match_reference(ctg_floor, mode, seed):
+    rng = np.random.default_rng(200 + seed)
+    d = random_dataset(rng, max_len=25)
+    off = offsets_ref(d["terminals"], d["timeouts"])
+    true_r = rtg_ref(d["rewards"], off)
+    true_c = rtg_ref(d["costs"], off)
+    n = len(true_r)
+    # A cost critic biased low, with negative values, so every floor binds somewhere.
+    q_r = (true_r + rng.normal(1.0, 1.0, n)).astype(np.float32)
+    q_c = (true_c + rng.normal(-2.0, 1.5, n)).astype(np.float32)
+    got = cqdt.joint_relabel(
+        d["rewards"], d["costs"], q_r, q_c, off, separate=mode == "separate", ctg_floor=ctg_floor
+    )
+    want = relabel_all_ref(d["rewards"], d["costs"], q_r, q_c, off, mode, ctg_floor)
+    np.testing.assert_array_equal(got[0], want[0])
+    np.testing.assert_array_equal(got[1], want[1])
+    plain = relabel_all_ref(d["rewards"], d["costs"], q_r, q_c, off, mode)
+    assert (got[0] >= true_r).all()
+    if ctg_floor == "own":
+        np.testing.assert_array_equal(got[1], true_c)
+    else:
+        assert (got[1] >= 0).all() and (got[1] >= plain[1]).all()
+        assert (plain[1] < 0).any()  # the floor had something to do
+
+
 @pytest.mark.parametrize("mode", ["joint", "separate", "reward_only"])
 @pytest.mark.parametrize("seed", range(6))
 def test_relabel_matches_paper_pseudocode(mode, seed):

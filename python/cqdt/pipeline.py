@@ -25,13 +25,16 @@ import logging
 import math
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from cqdt.data.tasks import TaskSpec, get_task
 from cqdt.errors import ConfigError
 from cqdt.presets import TrainConfig
+
+if TYPE_CHECKING:
+    from cqdt.relabel import CtgFloor
 
 log = logging.getLogger(__name__)
 
@@ -243,6 +246,7 @@ def relabel_for_task(
     mode: Mode,
     method: PFMethod,
     seed: int,
+    ctg_floor: CtgFloor = "none",
     keep_unchanged: bool = True,
     pf_samples: int | None = None,
     augment_percent: float | None = None,
@@ -258,6 +262,7 @@ def relabel_for_task(
         q_r,
         q_c,
         mode=mode,
+        ctg_floor=ctg_floor,
         pf_method=method,
         pf_samples=pf_samples,
         pf_options=pf_options(task, method, augment_percent),
@@ -282,6 +287,10 @@ def prepare(
     rel = cfg.relabel
     if rel.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
+    if rel.ctg_floor not in ("none", "zero", "own"):
+        raise ConfigError(f"ctg_floor: expected none, zero or own, got {rel.ctg_floor!r}")
+    if rel.ctg_floor != "none" and cfg.algo != "cqdt":
+        raise ConfigError("--ctg-floor bounds CQDT's joint relabel: it applies to --algo cqdt only")
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     # Cheap checks first: a trajectory or a context longer than the task's episode would
     # overflow the timestep table, and must fail before minutes of critic training.
@@ -311,6 +320,7 @@ def prepare(
         q_c,
         mode=mode,
         method=method,
+        ctg_floor=rel.ctg_floor,
         keep_unchanged=rel.keep_unchanged,
         augment_percent=rel.augment_percent,
         seed=cfg.seed,

@@ -35,6 +35,8 @@ __all__ = [
 ]
 
 Mode = Literal["joint", "separate", "reward_only", "none"]
+CtgFloor = Literal["none", "zero", "own"]
+CTG_FLOORS: tuple[CtgFloor, ...] = ("none", "zero", "own")
 PFMethod = Literal["paper", "osrl", "none"]
 
 #: OSRL's CDT augmentation defaults (osrl.md §1.8); per-task values live in TaskSpec.
@@ -79,6 +81,7 @@ def joint_relabel(
     *,
     separate: bool = False,
     reward_only: bool = False,
+    ctg_floor: CtgFloor = "none",
     num_threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Algorithm 2 on every trajectory: relabeled `(rtg, ctg)`, float32 of length N.
@@ -88,9 +91,12 @@ def joint_relabel(
     C'[t-1] = c[t-1] + C'[t]; for t < T, if q_c[t] ≤ C'[t] and q_r[t] ≥ R'[t], then
     R'[t-1] = r[t-1] + q_r[t] and C'[t-1] = c[t-1] + q_c[t]. `separate=True` is Ablation ①
     (each replacement tested alone); `reward_only=True` is QDT (CTG untouched).
+    `ctg_floor` (a deviation, docs/relabel.md) counts q_c[t] as at least 0 ("zero") or as
+    at least the trajectory's own cost-to-go at t ("own"), in the test and in the label.
     """
     if separate and reward_only:
         raise InvalidDatasetError("separate and reward_only are exclusive")
+    check_ctg_floor(ctg_floor)
     r = vector("rewards", rewards, np.float32)
     n = r.shape[0]
     c = vector("costs", costs, np.float32, n)
@@ -100,9 +106,16 @@ def joint_relabel(
     mode = "separate" if separate else ("reward_only" if reward_only else "joint")
     # One critic row: κ selection is trivial. The results are views of the relabeled halves
     # of the [plain | relabeled] label buffers (no copy; the plain halves stay allocated).
-    rtg, ctg, _, _ = _relabel.label_trajectories(r, c, qr, qc, o, mode, threads(num_threads))
-    n = r.shape[0]
+    rtg, ctg, _, _ = _relabel.label_trajectories(
+        r, c, qr, qc, o, mode, threads(num_threads), ctg_floor
+    )
     return rtg[n:], ctg[n:]
+
+
+def check_ctg_floor(ctg_floor: object) -> None:
+    """Refuse an unknown `ctg_floor` with the choices named."""
+    if ctg_floor not in CTG_FLOORS:
+        raise InvalidDatasetError(f"ctg_floor: expected one of {CTG_FLOORS}, got {ctg_floor!r}")
 
 
 def select_kappa(q_c_first: Any, cost_returns: Any) -> np.ndarray:
@@ -173,6 +186,7 @@ def relabel_dataset(
     q_c: Any = None,
     *,
     mode: Mode = "joint",
+    ctg_floor: CtgFloor = "none",
     pf_method: PFMethod = "paper",
     pf_samples: int | None = None,
     pf_options: Mapping[str, float] | None = None,
@@ -186,7 +200,9 @@ def relabel_dataset(
     `dataset` is a DSRL-layout mapping (observations, actions, rewards, costs, terminals,
     timeouts; other keys ignored). `q_r`, `q_c` are float32 [m, N], one row per κ, already
     in undiscounted RTG/CTG units. `mode`: "joint" (Algorithm 2), "separate" (Ablation ①),
-    "reward_only" (QDT), "none" (plain CDT). `pf_method`: "paper" (Algorithm 4 with
+    "reward_only" (QDT), "none" (plain CDT). `ctg_floor`: how low the cost critic may
+    count in Algorithm 2 ("none" as published; "zero", "own": see `joint_relabel`).
+    `pf_method`: "paper" (Algorithm 4 with
     `pf_samples` draws, default 20% of the trajectories), "osrl" (OSRL's CDT augmentation,
     `pf_options` as in `OSRL_PF_DEFAULTS`), or "none" (Ablation ②). `keep_unchanged=False`
     skips relabeled copies no step of which changed. Seeded and thread-count independent.
@@ -197,6 +213,12 @@ def relabel_dataset(
             raise InvalidDatasetError(f"dataset: missing key {key!r}")
     if mode not in ("joint", "separate", "reward_only", "none"):
         raise InvalidDatasetError(f"mode: unknown {mode!r}")
+    check_ctg_floor(ctg_floor)
+    if ctg_floor != "none" and mode not in ("joint", "separate"):
+        raise InvalidDatasetError(
+            f"ctg_floor={ctg_floor!r} bounds the cost critic's labels: it needs mode 'joint' "
+            f"or 'separate', not {mode!r}"
+        )
     if pf_method not in ("paper", "osrl", "none"):
         raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}")
     if tail not in ("error", "drop"):
@@ -240,7 +262,7 @@ def relabel_dataset(
         # One Rust call: suffix sums, κ selection (Alg. 1 l. 8), Algorithm 2, written as
         # the label rows [plain | relabeled] (2N each) that the table indexes.
         rtg_labels, ctg_labels, kappa, changed = _relabel.label_trajectories(
-            rewards, costs, qr, qc, offsets, mode, nt
+            rewards, costs, qr, qc, offsets, mode, nt, ctg_floor
         )
     # Finite rewards can still sum past float32's range: such labels would be inf.
     check_finite("rewards (a trajectory's suffix sum overflows float32)", rtg_labels, nt)
@@ -267,6 +289,7 @@ def relabel_dataset(
         relabeled_copies=int(kinds[1]),
         augmented=int(kinds[2]),
         mode=mode,
+        ctg_floor=ctg_floor,
         pf_method=pf_method,
     )
     return RelabeledDataset(

@@ -29,6 +29,11 @@ class RelabelConfig:
         "trajectories)",
     )
     separate: bool = field(False, "ablation 1: relabel RTG and CTG separately (cqdt only)")
+    ctg_floor: Literal["none", "zero", "own"] = field(
+        "none",
+        "how low the cost critic may count in Algorithm 2 (cqdt only; a deviation): none as "
+        "published, zero = max(Q_c, 0), own = max(Q_c, the trajectory's own cost-to-go)",
+    )
     keep_unchanged: bool = field(
         True, "add every relabeled copy (T ∪ {τ'} as a multiset); --no-keep-unchanged: changed only"
     )

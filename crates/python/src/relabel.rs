@@ -14,7 +14,7 @@ use cqdt_common::pool::install;
 use cqdt_relabel::episodes::{self, Tail};
 use cqdt_relabel::osrl_pf::{self, OsrlOptions};
 use cqdt_relabel::pareto::{self, Augment};
-use cqdt_relabel::relabel::{self, Mode};
+use cqdt_relabel::relabel::{self, CtgFloor, Mode, Rule};
 use cqdt_relabel::windows;
 
 use crate::errors::to_py;
@@ -93,7 +93,8 @@ fn returns_to_go<'py>(
 type F32Array<'py> = Bound<'py, PyArray1<f32>>;
 
 #[pyfunction]
-#[pyo3(signature = (rewards, costs, q_r, q_c, offsets, mode, num_threads=0))]
+#[pyo3(signature = (rewards, costs, q_r, q_c, offsets, mode, num_threads=0, ctg_floor="none"))]
+#[allow(clippy::too_many_arguments)]
 fn label_trajectories<'py>(
     py: Python<'py>,
     rewards: PyReadonlyArray1<'py, f32>,
@@ -103,19 +104,23 @@ fn label_trajectories<'py>(
     offsets: PyReadonlyArray1<'py, i64>,
     mode: &str,
     num_threads: usize,
+    ctg_floor: &str,
 ) -> PyResult<(
     F32Array<'py>,
     F32Array<'py>,
     Bound<'py, PyArray1<i64>>,
     Bound<'py, PyArray1<i64>>,
 )> {
-    let mode = Mode::parse(mode).map_err(|e| to_py(py, e))?;
+    let rule = Rule {
+        mode: Mode::parse(mode).map_err(|e| to_py(py, e))?,
+        ctg_floor: CtgFloor::parse(ctg_floor).map_err(|e| to_py(py, e))?,
+    };
     let m = critic_rows(py, &q_r, &q_c)?;
     let (r, c) = (slice(&rewards, "rewards")?, slice(&costs, "costs")?);
     let (qr, qc) = (slice2(&q_r, "q_r")?, slice2(&q_c, "q_c")?);
     let o = slice(&offsets, "offsets")?;
     let out = py
-        .detach(|| install(num_threads, || relabel::label_all(r, c, qr, qc, m, o, mode)))
+        .detach(|| install(num_threads, || relabel::label_all(r, c, qr, qc, m, o, rule)))
         .map_err(|e| to_py(py, e))?;
     Ok((
         out.rtg_labels.into_pyarray(py),

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use crate::alloc::{assume_init, uninit_f32};
 use crate::episodes::split_mut;
 use crate::error::Result;
-use crate::relabel::{check_inputs, relabel_step, select_kappa, Mode, Relabeled};
+use crate::relabel::{check_inputs, relabel_step, select_kappa, CtgFloor, Mode, Relabeled, Rule};
 
 /// Everything Algorithm 1 needs per step after the critics, laid out as the label rows of
 /// T ∪ {τ'}: `rtg_labels` holds the plain RTG of the N steps followed by their relabeled
@@ -59,8 +59,9 @@ pub fn label_all(
     q_c: &[f32],
     m: usize,
     offsets: &[i64],
-    mode: Mode,
+    rule: impl Into<Rule>,
 ) -> Result<Labeled> {
+    let Rule { mode, ctg_floor } = rule.into();
     check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
     let n = rewards.len();
     let n_traj = offsets.len() - 1;
@@ -124,6 +125,7 @@ pub fn label_all(
                     qr: &q_r[row + a..row + e],
                     qc: &q_c[row + a..row + e],
                     out: outs.split_last(e - a),
+                    floor: ctg_floor,
                 };
                 *o = match mode {
                     Mode::Joint => label_one::<0>(&mut t),
@@ -212,6 +214,7 @@ struct Traj<'a> {
     qr: &'a [f32],
     qc: &'a [f32],
     out: Outs<'a>,
+    floor: CtgFloor,
 }
 
 /// The running values of one backward walk: plain sums and relabeled labels at t.
@@ -246,12 +249,21 @@ impl Traj<'_> {
     #[inline(always)]
     fn step<const MODE: u8>(&mut self, i: usize, w: &mut Walk) {
         let (ri, ci) = (self.r[i], self.c[i]);
+        // The plain CTG at s_t (t = i + 1), before step i is added: the `Own` floor.
+        let floor_c = self.floor.at(w.sum_c);
         w.sum_r += ri;
         w.sum_c += ci;
         self.out.rtg[i].write(w.sum_r);
         self.out.ctg[i].write(w.sum_c);
-        let (new_r, new_c, hit) =
-            relabel_step::<MODE>(ri, ci, self.qr[i + 1], self.qc[i + 1], w.next_r, w.next_c);
+        let (new_r, new_c, hit) = relabel_step::<MODE>(
+            ri,
+            ci,
+            self.qr[i + 1],
+            self.qc[i + 1],
+            floor_c,
+            w.next_r,
+            w.next_c,
+        );
         w.changed += usize::from(hit);
         (w.next_r, w.next_c) = (new_r, new_c);
         self.out.new_r[i].write(w.next_r);

@@ -1,7 +1,8 @@
 //! cqdt-relabel: the hot data paths of CQDT (Constrained Q-learning Decision Transformer).
 //!
 //! * [`episodes`]: DSRL flags → trajectory offsets; undiscounted returns-to-go.
-//! * [`relabel`]: Algorithm 2 (joint RTG/CTG relabeling), Ablation 1, QDT; κ selection.
+//! * [`relabel`]: Algorithm 2 (joint RTG/CTG relabeling), Ablation 1, QDT, the optional
+//!   floor under the cost critic; κ selection.
 //! * [`pareto`]: PF(κ) queries and the paper's Algorithm 4; [`osrl_pf`]: OSRL's variant.
 //! * [`windows`]: Algorithm 5 consistent K-windows; [`sampler`]: parallel batch gather.
 //!

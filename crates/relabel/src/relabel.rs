@@ -1,5 +1,6 @@
 //! Algorithm 2 (joint backward relabeling), its Ablation-1 variant (separate), the QDT
-//! reward-only variant, and Algorithm 1's κ selection.
+//! reward-only variant, the optional floor under the cost critic (a named deviation), and
+//! Algorithm 1's κ selection.
 
 use rayon::prelude::*;
 
@@ -34,25 +35,86 @@ impl Mode {
     }
 }
 
+/// How low the cost critic's Q_c(s_t, a_t) may count when Algorithm 2 compares and writes
+/// it. A cost critic that is biased low (CPQ's is, on the bullet tasks: docs/critics.md)
+/// makes the joint rule write CTG labels that no policy achieves; a floor keeps them honest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CtgFloor {
+    /// Algorithm 2 as published: Q_c as the critic gives it.
+    #[default]
+    None,
+    /// max(Q_c, 0): a cost-to-go is never negative.
+    Zero,
+    /// max(Q_c, C_t), C_t the trajectory's own cost-to-go at s_t: a label never claims a
+    /// cost below what the data paid from there, so the rule can raise the RTG at the cost
+    /// the trajectory really had, and lower the CTG only towards it.
+    Own,
+}
+
+impl CtgFloor {
+    /// Parse "none" / "zero" / "own".
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "none" => Ok(CtgFloor::None),
+            "zero" => Ok(CtgFloor::Zero),
+            "own" => Ok(CtgFloor::Own),
+            other => Err(Error::InvalidOption {
+                name: "ctg_floor",
+                reason: format!("expected none, zero or own, got {other:?}"),
+            }),
+        }
+    }
+
+    /// The floor at a step whose own cost-to-go is `own_ctg`; −inf for `None`, so
+    /// `q.max(floor)` is `q` itself, bit for bit, on finite critic values.
+    #[inline(always)]
+    pub(crate) fn at(self, own_ctg: f32) -> f32 {
+        match self {
+            CtgFloor::None => f32::NEG_INFINITY,
+            CtgFloor::Zero => 0.0,
+            CtgFloor::Own => own_ctg,
+        }
+    }
+}
+
+/// A relabeling rule: which labels the critics may replace (`mode`) and how low the cost
+/// critic may count (`ctg_floor`). A bare [`Mode`] is the published rule (no floor).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rule {
+    pub mode: Mode,
+    pub ctg_floor: CtgFloor,
+}
+
+impl From<Mode> for Rule {
+    fn from(mode: Mode) -> Self {
+        Rule {
+            mode,
+            ctg_floor: CtgFloor::None,
+        }
+    }
+}
+
 /// Relabel one trajectory of length T (0-based). `qr[t]`, `qc[t]` are the chosen critics'
 /// Q(s_t, a_t) in RTG units. Starting from R'[T] = C'[T] = 0, for t = T … 1:
 /// R'[t-1] = r[t-1] + R'[t], C'[t-1] = c[t-1] + C'[t]; then, for t < T, the critic branch
-/// (Mode) may replace them with r[t-1] + qr[t], c[t-1] + qc[t].
+/// (Mode) may replace them with r[t-1] + qr[t], c[t-1] + qc'[t], where
+/// qc'[t] = max(qc[t], floor) is the cost critic under the rule's [`CtgFloor`].
 /// Returns the number of steps whose label the critic branch changed.
 pub fn relabel_trajectory(
     r: &[f32],
     c: &[f32],
     qr: &[f32],
     qc: &[f32],
-    mode: Mode,
+    rule: impl Into<Rule>,
     out_r: &mut [f32],
     out_c: &mut [f32],
 ) -> usize {
+    let Rule { mode, ctg_floor } = rule.into();
     // One monomorphic loop per mode, so the mode test is not in the loop.
     match mode {
-        Mode::Joint => relabel_loop::<0>(r, c, qr, qc, out_r, out_c),
-        Mode::Separate => relabel_loop::<1>(r, c, qr, qc, out_r, out_c),
-        Mode::RewardOnly => relabel_loop::<2>(r, c, qr, qc, out_r, out_c),
+        Mode::Joint => relabel_loop::<0>(r, c, qr, qc, ctg_floor, out_r, out_c),
+        Mode::Separate => relabel_loop::<1>(r, c, qr, qc, ctg_floor, out_r, out_c),
+        Mode::RewardOnly => relabel_loop::<2>(r, c, qr, qc, ctg_floor, out_r, out_c),
     }
 }
 
@@ -66,17 +128,20 @@ fn select(cond: bool, a: f32, b: f32) -> f32 {
 }
 
 /// One step of Algorithm 2 for `Mode` number `MODE` (0 joint, 1 separate, 2 reward-only):
-/// from the labels at t (`next_*`), the step's reward and cost at t − 1 and the critic
-/// values at s_t, the labels at t − 1 and whether the critic branch changed them.
+/// from the labels at t (`next_*`), the step's reward and cost at t − 1, the critic
+/// values at s_t and the floor under the cost critic there, the labels at t − 1 and
+/// whether the critic branch changed them.
 #[inline(always)]
 pub(crate) fn relabel_step<const MODE: u8>(
     r: f32,
     c: f32,
     vr: f32,
     vc: f32,
+    floor_c: f32,
     next_r: f32,
     next_c: f32,
 ) -> (f32, f32, bool) {
+    let vc = vc.max(floor_c);
     let better_r = vr >= next_r;
     let better_c = vc <= next_c;
     let (use_r, use_c) = match MODE {
@@ -98,6 +163,7 @@ fn relabel_loop<const MODE: u8>(
     c: &[f32],
     qr: &[f32],
     qc: &[f32],
+    floor: CtgFloor,
     out_r: &mut [f32],
     out_c: &mut [f32],
 ) -> usize {
@@ -111,11 +177,21 @@ fn relabel_loop<const MODE: u8>(
     let (mut next_r, mut next_c) = (r[t_len - 1], c[t_len - 1]);
     out_r[t_len - 1] = next_r;
     out_c[t_len - 1] = next_c;
+    // The trajectory's own cost-to-go at s_t, summed back to front as `returns_to_go` does.
+    let mut own_c = c[t_len - 1];
     let mut changed = 0usize;
     for i in (0..t_len - 1).rev() {
         // i = t − 1; the critic values are those at s_t, t = i + 1.
-        let (new_r, new_c, hit) =
-            relabel_step::<MODE>(r[i], c[i], qr[i + 1], qc[i + 1], next_r, next_c);
+        let (new_r, new_c, hit) = relabel_step::<MODE>(
+            r[i],
+            c[i],
+            qr[i + 1],
+            qc[i + 1],
+            floor.at(own_c),
+            next_r,
+            next_c,
+        );
+        own_c += c[i];
         changed += usize::from(hit);
         out_r[i] = new_r;
         out_c[i] = new_c;
@@ -137,7 +213,7 @@ pub struct Relabeled {
 }
 
 /// Relabel every trajectory with the critic row `kappa[j]` of the `[m, N]` row-major
-/// critic matrices `q_r`, `q_c`.
+/// critic matrices `q_r`, `q_c`, under `rule` (a [`Mode`], or a [`Rule`] with a floor).
 pub fn relabel_all(
     rewards: &[f32],
     costs: &[f32],
@@ -146,7 +222,7 @@ pub fn relabel_all(
     m: usize,
     offsets: &[i64],
     kappa: &[i64],
-    mode: Mode,
+    rule: impl Into<Rule>,
 ) -> Result<Relabeled> {
     check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
     let n_traj = offsets.len() - 1;
@@ -158,7 +234,13 @@ pub fn relabel_all(
         });
     }
     Ok(relabel_checked(
-        rewards, costs, q_r, q_c, offsets, kappa, mode,
+        rewards,
+        costs,
+        q_r,
+        q_c,
+        offsets,
+        kappa,
+        rule.into(),
     ))
 }
 
@@ -202,7 +284,7 @@ fn relabel_checked(
     q_c: &[f32],
     offsets: &[i64],
     kappa: &[i64],
-    mode: Mode,
+    rule: Rule,
 ) -> Relabeled {
     let n = rewards.len();
     let mut rtg = zeroed_f32(n);
@@ -219,7 +301,7 @@ fn relabel_checked(
                 &costs[a..b],
                 &q_r[row + a..row + b],
                 &q_c[row + a..row + b],
-                mode,
+                rule,
                 o_r,
                 o_c,
             ) as i64

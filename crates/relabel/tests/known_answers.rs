@@ -4,7 +4,7 @@ use cqdt_relabel::episodes::{episode_offsets, returns_to_go, Tail};
 use cqdt_relabel::error::Error;
 use cqdt_relabel::osrl_pf::{pareto_set, polyfit, polyval};
 use cqdt_relabel::pareto::{augment_paper, pareto_frontier, Frontier};
-use cqdt_relabel::relabel::{relabel_all, select_kappa, Mode};
+use cqdt_relabel::relabel::{relabel_all, select_kappa, CtgFloor, Mode, Rule};
 use cqdt_relabel::windows::consistent_windows;
 
 #[test]
@@ -64,6 +64,53 @@ fn algorithm2_joint_separate_reward_only() {
         (q.rtg, q.ctg, q.changed),
         (vec![11.0, 6.0, 3.0], vec![2.0, 1.0, 1.0], vec![2])
     );
+}
+
+/// The same trajectory with a cost critic of −3 at t=1 (biased low, as CPQ's is).
+/// Plain CTG: [2, 1, 1]. t=2 fails the cost test under every floor (5 > 1).
+/// t=1: none writes C'[0] = 1 + (−3) = −2; zero counts Q_c as 0, C'[0] = 1; own counts it
+/// as the trajectory's own cost-to-go at s_1 (0 + 1 = 1), C'[0] = 2, the plain label.
+/// The RTG is raised to 11 under all three: the reward critic passes its test each time.
+#[test]
+fn algorithm2_ctg_floors() {
+    let r = [1.0, 2.0, 3.0];
+    let c = [1.0, 0.0, 1.0];
+    let qr = [0.0, 10.0, 4.0];
+    let qc = [0.0, -3.0, 5.0];
+    let run = |ctg_floor| {
+        let rule = Rule {
+            mode: Mode::Joint,
+            ctg_floor,
+        };
+        relabel_all(&r, &c, &qr, &qc, 1, &[0, 3], &[0], rule).unwrap()
+    };
+    let none = run(CtgFloor::None);
+    assert_eq!(
+        (none.rtg, none.ctg),
+        (vec![11.0, 5.0, 3.0], vec![-2.0, 1.0, 1.0])
+    );
+    let zero = run(CtgFloor::Zero);
+    assert_eq!(
+        (zero.rtg, zero.ctg),
+        (vec![11.0, 5.0, 3.0], vec![1.0, 1.0, 1.0])
+    );
+    let own = run(CtgFloor::Own);
+    assert_eq!(
+        (own.rtg, own.ctg, own.changed),
+        (vec![11.0, 5.0, 3.0], vec![2.0, 1.0, 1.0], vec![1])
+    );
+    // A bare Mode is the published rule.
+    assert_eq!(
+        relabel_all(&r, &c, &qr, &qc, 1, &[0, 3], &[0], Mode::Joint).unwrap(),
+        run(CtgFloor::None)
+    );
+    assert!(matches!(
+        CtgFloor::parse("below"),
+        Err(Error::InvalidOption {
+            name: "ctg_floor",
+            ..
+        })
+    ));
 }
 
 #[test]

@@ -3,7 +3,7 @@
 
 use cqdt_relabel::episodes::returns_to_go;
 use cqdt_relabel::pool::install;
-use cqdt_relabel::relabel::{label_all, relabel_all, select_kappa, Mode};
+use cqdt_relabel::relabel::{label_all, relabel_all, select_kappa, CtgFloor, Mode, Rule};
 use cqdt_relabel::sampler::{
     build_cdf, sample_batch, validate, Batch, Index, StepData, Steps, Table, WindowMode,
 };
@@ -66,12 +66,35 @@ proptest! {
         let c0: Vec<f32> = off[..off.len() - 1].iter().map(|&o| ctg[o as usize]).collect();
         let kappa = select_kappa(&first, 3, &c0).unwrap();
         for mode in [Mode::Joint, Mode::Separate, Mode::RewardOnly] {
-            let want = relabel_all(&r, &c, &q_r, &q_c, 3, &off, &kappa, mode).unwrap();
-            let got = label_all(&r, &c, &q_r, &q_c, 3, &off, mode).unwrap();
-            prop_assert_eq!(got.rtg(), &rtg[..]);
-            prop_assert_eq!(got.ctg(), &ctg[..]);
-            prop_assert_eq!(&got.kappa, &kappa);
-            prop_assert_eq!(&got.relabeled(), &want);
+            for ctg_floor in [CtgFloor::None, CtgFloor::Zero, CtgFloor::Own] {
+                let rule = Rule { mode, ctg_floor };
+                let want = relabel_all(&r, &c, &q_r, &q_c, 3, &off, &kappa, rule).unwrap();
+                let got = label_all(&r, &c, &q_r, &q_c, 3, &off, rule).unwrap();
+                prop_assert_eq!(got.rtg(), &rtg[..]);
+                prop_assert_eq!(got.ctg(), &ctg[..]);
+                prop_assert_eq!(&got.kappa, &kappa);
+                prop_assert_eq!(&got.relabeled(), &want);
+            }
+        }
+    }
+
+    #[test]
+    fn ctg_floors_bound_the_labels((off, r, c, qr, qc) in dataset()) {
+        // Under `own` no CTG label is below the trajectory's own cost-to-go, so with the
+        // dominance property it is that cost-to-go, bit for bit; under `zero` none is
+        // negative. The RTG labels still dominate the plain ones.
+        let rtg = returns_to_go(&r, &off).unwrap();
+        let ctg = returns_to_go(&c, &off).unwrap();
+        let kappa = vec![0i64; off.len() - 1];
+        for mode in [Mode::Joint, Mode::Separate] {
+            let run = |ctg_floor| relabel_all(&r, &c, &qr, &qc, 1, &off, &kappa, Rule { mode, ctg_floor }).unwrap();
+            let own = run(CtgFloor::Own);
+            prop_assert_eq!(&own.ctg, &ctg);
+            let zero = run(CtgFloor::Zero);
+            for (i, &plain) in rtg.iter().enumerate() {
+                prop_assert!(zero.ctg[i] >= 0.0, "mode {:?} step {}: {}", mode, i, zero.ctg[i]);
+                prop_assert!(own.rtg[i] >= plain && zero.rtg[i] >= plain);
+            }
         }
     }
 

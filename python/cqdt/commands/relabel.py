@@ -39,6 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="joint = Algorithm 2, separate = Ablation 1, reward_only = QDT",
     )
     parser.add_argument(
+        "--ctg-floor",
+        choices=("none", "zero", "own"),
+        default="none",
+        help="how low the cost critic may count (joint/separate; a deviation): none as "
+        "published, zero = max(Q_c, 0), own = max(Q_c, the trajectory's own cost-to-go)",
+    )
+    parser.add_argument(
         "--pf",
         choices=("paper", "osrl", "none"),
         default="paper",
@@ -145,6 +152,11 @@ def main(args: argparse.Namespace) -> int:
             raise ConfigError("--augment-percent sizes OSRL's augmentation: use it with --pf osrl")
         check_augment_percent(share, "--augment-percent")
     mode = args.mode if q_r is not None else "none"
+    if args.ctg_floor != "none" and mode not in ("joint", "separate"):
+        raise ConfigError(
+            "--ctg-floor bounds the cost critic's labels: it needs critics and "
+            "--mode joint or separate"
+        )
     out = relabel_for_task(
         task,
         data,
@@ -152,6 +164,7 @@ def main(args: argparse.Namespace) -> int:
         q_c,
         mode=mode,
         method=args.pf,
+        ctg_floor=args.ctg_floor,
         pf_samples=args.pf_samples,
         augment_percent=share,
         seed=args.seed,
