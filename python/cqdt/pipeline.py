@@ -272,6 +272,18 @@ def relabel_for_task(
     )
 
 
+def check_relabel_rule(cfg: TrainConfig) -> None:
+    """The relabel rule's options (`separate`, `ctg_floor`) change CQDT's Algorithm 2 only:
+    refuse them elsewhere, before any critic is trained."""
+    rel = cfg.relabel
+    if rel.separate and cfg.algo != "cqdt":
+        raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
+    if rel.ctg_floor not in ("none", "zero", "own"):
+        raise ConfigError(f"ctg_floor: expected none, zero or own, got {rel.ctg_floor!r}")
+    if rel.ctg_floor != "none" and cfg.algo != "cqdt":
+        raise ConfigError("--ctg-floor bounds CQDT's joint relabel: it applies to --algo cqdt only")
+
+
 def prepare(
     cfg: TrainConfig, out: Path, *, quiet: bool = False, expect_hash: str | None = None
 ) -> TrainingData:
@@ -285,12 +297,7 @@ def prepare(
     if cfg.algo not in RELABEL_MODE:
         raise ConfigError(f"unknown algo {cfg.algo!r}; choose from {sorted(RELABEL_MODE)}")
     rel = cfg.relabel
-    if rel.separate and cfg.algo != "cqdt":
-        raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
-    if rel.ctg_floor not in ("none", "zero", "own"):
-        raise ConfigError(f"ctg_floor: expected none, zero or own, got {rel.ctg_floor!r}")
-    if rel.ctg_floor != "none" and cfg.algo != "cqdt":
-        raise ConfigError("--ctg-floor bounds CQDT's joint relabel: it applies to --algo cqdt only")
+    check_relabel_rule(cfg)
     task, dataset, data_hash = load_checked_dataset(cfg, out, expect_hash)
     # Cheap checks first: a trajectory or a context longer than the task's episode would
     # overflow the timestep table, and must fail before minutes of critic training.

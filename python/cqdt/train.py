@@ -29,7 +29,13 @@ from cqdt.evaluate import default_target_return, evaluate_targets, frontier_retu
 from cqdt.io import atomic_write_text, folder_lock
 from cqdt.metrics import MetricsLogger
 from cqdt.models.cdt import CDT
-from cqdt.pipeline import TrainingData, check_augment_percent, make_sampler, prepare
+from cqdt.pipeline import (
+    TrainingData,
+    check_augment_percent,
+    check_relabel_rule,
+    make_sampler,
+    prepare,
+)
 from cqdt.presets import BASELINES, TrainConfig
 from cqdt.runtime import numeric_path, resolve_device, seed_everything
 from cqdt.train_loop import BATCH_KEYS, CDTTrainer, batch_to_tensors
@@ -72,6 +78,7 @@ def validate(cfg: TrainConfig) -> None:
         if not (math.isfinite(value) and value > 0):  # NaN fails both tests
             raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {value}")
     check_augment_percent(cfg.relabel.augment_percent, "TrainConfig.augment_percent")
+    check_relabel_rule(cfg)
     ev = cfg.eval
     if ev.target_return is not None and not math.isfinite(ev.target_return):
         raise ConfigError(f"TrainConfig.target_return must be finite, got {ev.target_return}")
