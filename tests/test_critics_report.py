@@ -69,25 +69,33 @@ def test_report_against_the_graph_walk_and_slow_loops(bank_run: Path) -> None:
         ]  # CPQ_KAPPAS is ascending
         assert d["monotone_share"] == pytest.approx(np.mean(monotone))
         assert d["negative_q_c_share"] == pytest.approx(float(np.mean(q_c < 0)))
-        changed, d_rtg, d_ctg = 0, [], []
         rtg, ctg = rtg_ref(data["rewards"], offsets), rtg_ref(data["costs"], offsets)
-        for j, (a, b) in enumerate(zip(starts, offsets[1:], strict=True)):
-            k = chosen[j]
-            new_r, new_c = algorithm2_ref(
-                data["rewards"][a:b], data["costs"][a:b], q_r[k, a:b], q_c[k, a:b]
-            )
-            if (new_r != rtg[a:b]).any() or (new_c != ctg[a:b]).any():
-                changed += 1
-                d_rtg.extend(new_r - rtg[a:b])
-                d_ctg.extend(new_c - ctg[a:b])
-        assert d["relabeled_trajectories"] == changed
-        relabeled[units] = changed
-        if changed:
-            assert d["mean_rtg_change"] == pytest.approx(np.mean(d_rtg), rel=1e-4, abs=1e-4)
-            assert d["mean_ctg_change"] == pytest.approx(np.mean(d_ctg), rel=1e-4, abs=1e-4)
+        for floor in ("none", "zero", "own"):
+            f = d if floor == "none" else d["ctg_floors"][floor]
+            changed, d_rtg, d_ctg = 0, [], []
+            for j, (a, b) in enumerate(zip(starts, offsets[1:], strict=True)):
+                k = chosen[j]
+                new_r, new_c = algorithm2_ref(
+                    data["rewards"][a:b],
+                    data["costs"][a:b],
+                    q_r[k, a:b],
+                    q_c[k, a:b],
+                    ctg_floor=floor,
+                )
+                if (new_r != rtg[a:b]).any() or (new_c != ctg[a:b]).any():
+                    changed += 1
+                    d_rtg.extend(new_r - rtg[a:b])
+                    d_ctg.extend(new_c - ctg[a:b])
+            assert f["relabeled_trajectories"] == changed, floor
+            relabeled[f"{units}/{floor}"] = changed
+            if changed:
+                assert f["mean_rtg_change"] == pytest.approx(np.mean(d_rtg), rel=1e-4, abs=1e-4)
+                assert f["mean_ctg_change"] == pytest.approx(np.mean(d_ctg), rel=1e-4, abs=1e-4)
+            if floor == "own":
+                assert f["mean_ctg_change"] == 0.0  # the own floor never moves a CTG
     assert max(relabeled.values()) > 0  # the relabel checks above were not vacuous
     assert set(report["targets"]) == {"cost_within_25pct", "q_c_nonnegative", "relabels_10pct"}
-    assert "targets:" in format_report(report)
+    assert "targets:" in format_report(report) and "ctg_floor own" in format_report(report)
 
 
 @pytest.mark.slow

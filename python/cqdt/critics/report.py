@@ -8,7 +8,8 @@ and over the dataset, per unit convention (`horizon`, `literal`):
   cost critic should not predict less);
 - the share of negative Q_c (a cost critic below zero is wrong in sign);
 - the κ-selection error |Q_c[κ*](s_0, a_0) − C_0| of Algorithm 2's choice;
-- what Algorithm 2 relabels: trajectories, steps, and the mean RTG / CTG change per step.
+- what Algorithm 2 relabels: trajectories, steps, and the mean RTG / CTG change per step,
+  under the published rule and under each `ctg_floor` (a named deviation, docs/relabel.md).
 The JSON and a calibration plot are written beside the run.
 """
 
@@ -17,7 +18,7 @@ from __future__ import annotations
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +26,9 @@ from cqdt.critics.bank import CriticBank
 from cqdt.critics.units import Units, horizon_factor, to_rtg_units
 from cqdt.data.tasks import TaskSpec
 from cqdt.io import atomic_write_text
+
+if TYPE_CHECKING:
+    from cqdt.relabel import CtgFloor
 
 REPORT_JSON = "critics_report.json"
 REPORT_PNG = "critics_calibration.png"
@@ -104,18 +108,7 @@ def dataset_rows(
     copies = every.kind == KIND_RELABELED
     chosen = np.empty(starts.size, np.int64)  # Algorithm 2's κ*, as the Rust core chose it
     chosen[every.source[copies]] = every.kappa_index[copies]
-    rel = relabel_dataset(
-        dataset, q_r, q_c, mode="joint", pf_method="none", keep_unchanged=False, seed=seed
-    )
-    mask = rel.kind == KIND_RELABELED  # only the copies in which some step changed
-    lengths = rel.lengths()[mask]
-    within = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    new_idx = np.repeat(rel.label_start[mask], lengths) + within
-    old_idx = np.repeat(offsets[rel.source[mask]], lengths) + within
-    d_rtg = rel.rtg_labels[new_idx] + np.repeat(rel.delta_rtg[mask], lengths) - rtg[old_idx]
-    d_ctg = rel.ctg_labels[new_idx] + np.repeat(rel.delta_ctg[mask], lengths) - ctg[old_idx]
     picked = q_c[chosen, starts].astype(np.float64)
-    n_traj = starts.size
     return {
         "q_c_s0_mean": [float(v) for v in q_c[:, starts].mean(axis=1)],
         "true_c0_mean": float(c0.mean()),
@@ -124,12 +117,55 @@ def dataset_rows(
         "negative_q_c_share_per_kappa": [float(v) for v in (q_c < 0).mean(axis=1)],
         "selection_error": _mean_std(np.abs(picked - c0)),
         "kappa_histogram": list(every.stats["kappa_histogram"]),
+        **relabel_change(dataset, q_r, q_c, rtg, ctg, seed, "none"),
+        # The named deviation (docs/relabel.md) against the published rule above.
+        "ctg_floors": {
+            floor: relabel_change(dataset, q_r, q_c, rtg, ctg, seed, floor)
+            for floor in ("zero", "own")
+        },
+        "scatter": {"true_c0": c0.tolist(), "chosen_q_c": picked.tolist()},
+    }
+
+
+def relabel_change(
+    dataset: Mapping[str, np.ndarray],
+    q_r: np.ndarray,
+    q_c: np.ndarray,
+    rtg: np.ndarray,
+    ctg: np.ndarray,
+    seed: int,
+    ctg_floor: CtgFloor,
+) -> dict[str, Any]:
+    """What Algorithm 2 under `ctg_floor` relabels: trajectories, steps, and the mean RTG /
+    CTG change over the steps of the copies it changed (`rtg`, `ctg`: the plain labels)."""
+    from cqdt.relabel import relabel_dataset
+    from cqdt.relabeled import KIND_RELABELED
+
+    rel = relabel_dataset(
+        dataset,
+        q_r,
+        q_c,
+        mode="joint",
+        ctg_floor=ctg_floor,
+        pf_method="none",
+        keep_unchanged=False,
+        seed=seed,
+    )
+    offsets = rel.offsets
+    mask = rel.kind == KIND_RELABELED  # only the copies in which some step changed
+    lengths = rel.lengths()[mask]
+    within = np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    new_idx = np.repeat(rel.label_start[mask], lengths) + within
+    old_idx = np.repeat(offsets[rel.source[mask]], lengths) + within
+    d_rtg = rel.rtg_labels[new_idx] + np.repeat(rel.delta_rtg[mask], lengths) - rtg[old_idx]
+    d_ctg = rel.ctg_labels[new_idx] + np.repeat(rel.delta_ctg[mask], lengths) - ctg[old_idx]
+    n_traj = offsets.shape[0] - 1
+    return {
         "relabeled_trajectories": int(mask.sum()),
         "relabeled_share": float(mask.sum() / max(n_traj, 1)),
         "relabeled_steps": int(rel.stats.get("relabeled_steps", 0)),
         "mean_rtg_change": float(d_rtg.mean()) if d_rtg.size else 0.0,
         "mean_ctg_change": float(d_ctg.mean()) if d_ctg.size else 0.0,
-        "scatter": {"true_c0": c0.tolist(), "chosen_q_c": picked.tolist()},
     }
 
 
@@ -246,6 +282,12 @@ def format_report(report: Mapping[str, Any]) -> str:
             f"{d['relabeled_steps']} steps, mean ΔRTG {d['mean_rtg_change']:+.2f}, "
             f"ΔCTG {d['mean_ctg_change']:+.2f}"
         )
+        for floor, f in d.get("ctg_floors", {}).items():
+            lines.append(
+                f"  [{units}, ctg_floor {floor}] relabels {f['relabeled_trajectories']} "
+                f"trajectories ({f['relabeled_share']:.0%}), {f['relabeled_steps']} steps, "
+                f"mean ΔRTG {f['mean_rtg_change']:+.2f}, ΔCTG {f['mean_ctg_change']:+.2f}"
+            )
     met = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in report["targets"].items())
     lines.append(f"  targets: {met}")
     return "\n".join(lines)
