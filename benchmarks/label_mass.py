@@ -2,7 +2,7 @@
 really cost: the diagnosis of CQDT's unsafety at low κ.
 
 For each recipe (CDT; CQDT; CQDT with OSRL's augmentation; CQDT without augmentation; CQDT
-with its weights on true costs, `--weights-basis true`) it builds the exact table a
+with its weights on true costs, `--weights-basis true`; CQDT with each `--ctg-floor`) it builds the exact table a
 `cqdt train` run would train on (`cqdt.pipeline.prepare`, with a finished critic bank),
 weighs its trajectories with the run's `sample_weights`, and reports,
 for each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of
@@ -34,6 +34,8 @@ RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
     "cqdt, no augmentation": ("cqdt", {"pf": False}),
     "cqdt, weights on true cost": ("cqdt", {"weights_basis": "true"}),
+    "cqdt, ctg_floor zero": ("cqdt", {"ctg_floor": "zero"}),
+    "cqdt, ctg_floor own": ("cqdt", {"ctg_floor": "own"}),
 }
 
 
