@@ -2,10 +2,10 @@
 really cost: the diagnosis of CQDT's unsafety at low κ.
 
 For each recipe (CDT; CQDT; CQDT with OSRL's augmentation; CQDT without augmentation; CQDT
-with its weights on true costs, `--weights-basis true`; CQDT with each `--ctg-floor`) it builds the exact table a
-`cqdt train` run would train on (`cqdt.pipeline.prepare`, with a finished critic bank),
-weighs its trajectories with the run's `sample_weights`, and reports,
-for each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of
+with its weights on true costs, `--weights-basis true`; CQDT with each `--ctg-floor`) it
+builds the exact table a `cqdt train` run would train on (`cqdt.pipeline.prepare`, with
+a finished critic bank), weighs its trajectories with the run's `sample_weights`, and
+reports, for each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of
 that mass lies on trajectories whose true episode cost is > κ. A label <= κ is what the
 policy is conditioned on when it is asked for κ; mass there on dearer trajectories teaches
 it that dear behaviour fits a cheap limit.
