@@ -95,6 +95,9 @@ def test_both_kernel_paths_agree_with_a_numpy_softmax_and_layernorm() -> None:
     want_y = (x64 - x64.mean(1, keepdims=True)) / np.sqrt(x64.var(1, keepdims=True) + 1e-5)
     want_y = want_y * gamma + beta
     was = kernel_path()
+    # force_portable_kernels(False) detects again and overrides CQDT_KERNELS, so the fast
+    # call runs what the CPU has, even in the suite's portable leg.
+    native = "avx512" if all(f in cpu_flags() for f in _kernels.avx512_features()) else "portable"
     try:
         for portable in (False, True):
             _kernels.force_portable_kernels(portable)
@@ -105,7 +108,7 @@ def test_both_kernel_paths_agree_with_a_numpy_softmax_and_layernorm() -> None:
             mean, rstd = np.empty(300, np.float32), np.empty(300, np.float32)
             _kernels.layer_norm(x, d, gamma, beta, 1e-5, y, mean, rstd)
             np.testing.assert_allclose(y.reshape(-1, d), want_y, rtol=1e-5, atol=1e-5)
-            assert kernel_path() == ("portable" if portable else was)
+            assert kernel_path() == ("portable" if portable else native)
     finally:
         _kernels.force_portable_kernels(was == "portable")
 
