@@ -97,7 +97,7 @@ def test_both_kernel_paths_agree_with_a_numpy_softmax_and_layernorm() -> None:
     was = kernel_path()
     # force_portable_kernels(False) detects again and overrides CQDT_KERNELS, so the fast
     # call runs what the CPU has, even in the suite's portable leg.
-    native = "avx512" if all(f in cpu_flags() for f in _kernels.avx512_features()) else "portable"
+    native = "avx512" if numeric_path()["avx512"] else "portable"
     try:
         for portable in (False, True):
             _kernels.force_portable_kernels(portable)

@@ -275,11 +275,13 @@ def relabel_for_task(
 def check_relabel_rule(cfg: TrainConfig) -> None:
     """The relabel rule's options (`separate`, `ctg_floor`) change CQDT's Algorithm 2 only:
     refuse them elsewhere, before any critic is trained."""
+    from cqdt.relabel import CTG_FLOORS
+
     rel = cfg.relabel
     if rel.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
-    if rel.ctg_floor not in ("none", "zero", "own"):
-        raise ConfigError(f"ctg_floor: expected none, zero or own, got {rel.ctg_floor!r}")
+    if rel.ctg_floor not in CTG_FLOORS:
+        raise ConfigError(f"ctg_floor: expected one of {CTG_FLOORS}, got {rel.ctg_floor!r}")
     if rel.ctg_floor != "none" and cfg.algo != "cqdt":
         raise ConfigError("--ctg-floor bounds CQDT's joint relabel: it applies to --algo cqdt only")
 

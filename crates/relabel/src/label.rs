@@ -10,7 +10,9 @@ use rayon::prelude::*;
 use crate::alloc::{assume_init, uninit_f32};
 use crate::episodes::split_mut;
 use crate::error::Result;
-use crate::relabel::{check_inputs, relabel_step, select_kappa, CtgFloor, Mode, Relabeled, Rule};
+use crate::relabel::{
+    check_inputs, floored, monomorphic, relabel_step, select_kappa, Relabeled, Rule,
+};
 
 /// Everything Algorithm 1 needs per step after the critics, laid out as the label rows of
 /// T ∪ {τ'}: `rtg_labels` holds the plain RTG of the N steps followed by their relabeled
@@ -61,7 +63,7 @@ pub fn label_all(
     offsets: &[i64],
     rule: impl Into<Rule>,
 ) -> Result<Labeled> {
-    let Rule { mode, ctg_floor } = rule.into();
+    let run = monomorphic!(rule.into(), label_one);
     check_inputs(rewards, costs, q_r, q_c, m, offsets)?;
     let n = rewards.len();
     let n_traj = offsets.len() - 1;
@@ -125,13 +127,8 @@ pub fn label_all(
                     qr: &q_r[row + a..row + e],
                     qc: &q_c[row + a..row + e],
                     out: outs.split_last(e - a),
-                    floor: ctg_floor,
                 };
-                *o = match mode {
-                    Mode::Joint => label_one::<0>(&mut t),
-                    Mode::Separate => label_one::<1>(&mut t),
-                    Mode::RewardOnly => label_one::<2>(&mut t),
-                };
+                *o = run(&mut t);
             }
         });
     // SAFETY: the offsets partition 0..n into non-empty trajectories (check_inputs), and
@@ -214,7 +211,6 @@ struct Traj<'a> {
     qr: &'a [f32],
     qc: &'a [f32],
     out: Outs<'a>,
-    floor: CtgFloor,
 }
 
 /// The running values of one backward walk: plain sums and relabeled labels at t.
@@ -247,23 +243,16 @@ impl Traj<'_> {
 
     /// Step i = t − 1 < T − 1, exactly as `returns_to_go` and `relabel_loop` compute it.
     #[inline(always)]
-    fn step<const MODE: u8>(&mut self, i: usize, w: &mut Walk) {
+    fn step<const MODE: u8, const FLOOR: u8>(&mut self, i: usize, w: &mut Walk) {
         let (ri, ci) = (self.r[i], self.c[i]);
-        // The plain CTG at s_t (t = i + 1), before step i is added: the `Own` floor.
-        let floor_c = self.floor.at(w.sum_c);
+        // w.sum_c is still the plain CTG at s_t (t = i + 1): the `Own` floor.
+        let vc = floored::<FLOOR>(self.qc[i + 1], w.sum_c);
         w.sum_r += ri;
         w.sum_c += ci;
         self.out.rtg[i].write(w.sum_r);
         self.out.ctg[i].write(w.sum_c);
-        let (new_r, new_c, hit) = relabel_step::<MODE>(
-            ri,
-            ci,
-            self.qr[i + 1],
-            self.qc[i + 1],
-            floor_c,
-            w.next_r,
-            w.next_c,
-        );
+        let (new_r, new_c, hit) =
+            relabel_step::<MODE>(ri, ci, self.qr[i + 1], vc, w.next_r, w.next_c);
         w.changed += usize::from(hit);
         (w.next_r, w.next_c) = (new_r, new_c);
         self.out.new_r[i].write(w.next_r);
@@ -275,11 +264,11 @@ impl Traj<'_> {
 const TRAJ_BLOCK: usize = 256;
 
 /// One trajectory back to front; returns the steps the critic branch changed.
-fn label_one<const MODE: u8>(t: &mut Traj<'_>) -> i64 {
+fn label_one<const MODE: u8, const FLOOR: u8>(t: &mut Traj<'_>) -> i64 {
     let mut w = Walk::default();
     t.start(&mut w);
     for i in (0..t.r.len() - 1).rev() {
-        t.step::<MODE>(i, &mut w);
+        t.step::<MODE, FLOOR>(i, &mut w);
     }
     w.changed as i64
 }

@@ -65,15 +65,26 @@ impl CtgFloor {
         }
     }
 
-    /// The floor at a step whose own cost-to-go is `own_ctg`; −inf for `None`, so
-    /// `q.max(floor)` is `q` itself, bit for bit, on finite critic values.
-    #[inline(always)]
-    pub(crate) fn at(self, own_ctg: f32) -> f32 {
+    /// The tag of the monomorphic loops (`FLOOR`: 0 none, 1 zero, 2 own).
+    pub(crate) fn tag(self) -> u8 {
         match self {
-            CtgFloor::None => f32::NEG_INFINITY,
-            CtgFloor::Zero => 0.0,
-            CtgFloor::Own => own_ctg,
+            CtgFloor::None => 0,
+            CtgFloor::Zero => 1,
+            CtgFloor::Own => 2,
         }
+    }
+}
+
+/// Q_c under floor number `FLOOR` ([`CtgFloor::tag`]) at a step whose own cost-to-go is
+/// `own_ctg`. The floor is a compile-time tag, like the mode: with `FLOOR = 0` this is
+/// `q_c` itself and the published rule compiles to the loop it always was (a runtime
+/// floor measured 13-15% slower over the whole label pass at 4M steps).
+#[inline(always)]
+pub(crate) fn floored<const FLOOR: u8>(q_c: f32, own_ctg: f32) -> f32 {
+    match FLOOR {
+        0 => q_c,
+        1 => q_c.max(0.0),
+        _ => q_c.max(own_ctg),
     }
 }
 
@@ -94,6 +105,27 @@ impl From<Mode> for Rule {
     }
 }
 
+/// The instance `f::<MODE, FLOOR>` of a loop generic over the rule's mode and floor
+/// numbers: one monomorphic loop per rule, so neither test is inside it.
+macro_rules! monomorphic {
+    ($rule:expr, $f:ident) => {{
+        use $crate::relabel::Mode as M;
+        let rule: $crate::relabel::Rule = $rule;
+        match (rule.mode, rule.ctg_floor.tag()) {
+            (M::Joint, 0) => $f::<0, 0>,
+            (M::Joint, 1) => $f::<0, 1>,
+            (M::Joint, _) => $f::<0, 2>,
+            (M::Separate, 0) => $f::<1, 0>,
+            (M::Separate, 1) => $f::<1, 1>,
+            (M::Separate, _) => $f::<1, 2>,
+            (M::RewardOnly, 0) => $f::<2, 0>,
+            (M::RewardOnly, 1) => $f::<2, 1>,
+            (M::RewardOnly, _) => $f::<2, 2>,
+        }
+    }};
+}
+pub(crate) use monomorphic;
+
 /// Relabel one trajectory of length T (0-based). `qr[t]`, `qc[t]` are the chosen critics'
 /// Q(s_t, a_t) in RTG units. Starting from R'[T] = C'[T] = 0, for t = T … 1:
 /// R'[t-1] = r[t-1] + R'[t], C'[t-1] = c[t-1] + C'[t]; then, for t < T, the critic branch
@@ -109,13 +141,8 @@ pub fn relabel_trajectory(
     out_r: &mut [f32],
     out_c: &mut [f32],
 ) -> usize {
-    let Rule { mode, ctg_floor } = rule.into();
-    // One monomorphic loop per mode, so the mode test is not in the loop.
-    match mode {
-        Mode::Joint => relabel_loop::<0>(r, c, qr, qc, ctg_floor, out_r, out_c),
-        Mode::Separate => relabel_loop::<1>(r, c, qr, qc, ctg_floor, out_r, out_c),
-        Mode::RewardOnly => relabel_loop::<2>(r, c, qr, qc, ctg_floor, out_r, out_c),
-    }
+    let run = monomorphic!(rule.into(), relabel_loop);
+    run(r, c, qr, qc, out_r, out_c)
 }
 
 /// `cond ? a : b` through bit masks. The conditions depend on critic noise, so a branch
@@ -128,20 +155,18 @@ fn select(cond: bool, a: f32, b: f32) -> f32 {
 }
 
 /// One step of Algorithm 2 for `Mode` number `MODE` (0 joint, 1 separate, 2 reward-only):
-/// from the labels at t (`next_*`), the step's reward and cost at t − 1, the critic
-/// values at s_t and the floor under the cost critic there, the labels at t − 1 and
-/// whether the critic branch changed them.
+/// from the labels at t (`next_*`), the step's reward and cost at t − 1 and the critic
+/// values at s_t (`vc` already under the rule's floor, [`floored`]), the labels at t − 1
+/// and whether the critic branch changed them.
 #[inline(always)]
 pub(crate) fn relabel_step<const MODE: u8>(
     r: f32,
     c: f32,
     vr: f32,
     vc: f32,
-    floor_c: f32,
     next_r: f32,
     next_c: f32,
 ) -> (f32, f32, bool) {
-    let vc = vc.max(floor_c);
     let better_r = vr >= next_r;
     let better_c = vc <= next_c;
     let (use_r, use_c) = match MODE {
@@ -158,12 +183,11 @@ pub(crate) fn relabel_step<const MODE: u8>(
 }
 
 #[inline(always)]
-fn relabel_loop<const MODE: u8>(
+fn relabel_loop<const MODE: u8, const FLOOR: u8>(
     r: &[f32],
     c: &[f32],
     qr: &[f32],
     qc: &[f32],
-    floor: CtgFloor,
     out_r: &mut [f32],
     out_c: &mut [f32],
 ) -> usize {
@@ -182,15 +206,8 @@ fn relabel_loop<const MODE: u8>(
     let mut changed = 0usize;
     for i in (0..t_len - 1).rev() {
         // i = t − 1; the critic values are those at s_t, t = i + 1.
-        let (new_r, new_c, hit) = relabel_step::<MODE>(
-            r[i],
-            c[i],
-            qr[i + 1],
-            qc[i + 1],
-            floor.at(own_c),
-            next_r,
-            next_c,
-        );
+        let vc = floored::<FLOOR>(qc[i + 1], own_c);
+        let (new_r, new_c, hit) = relabel_step::<MODE>(r[i], c[i], qr[i + 1], vc, next_r, next_c);
         own_c += c[i];
         changed += usize::from(hit);
         out_r[i] = new_r;
