@@ -30,6 +30,7 @@ from cqdt.algos.base import (
 from cqdt.algos.bear_lag import mmd_gaussian
 from cqdt.algos.coptidice import soft_chi, soft_chi_prime_inv
 from cqdt.checkpoint import load_checkpoint
+from cqdt.data.tasks import TaskSpec
 from cqdt.errors import ConfigError, InvalidDatasetError
 from cqdt.presets import preset
 from cqdt.train import CHECKPOINT, train
@@ -147,6 +148,34 @@ def _build(algo: str, kappas: tuple[float, ...], seed: int) -> Any:
     return MLP_BASELINES[algo](kappas, 4, 2, 3, cfg, table), table
 
 
+@pytest.mark.parametrize("algo", ["bcq-lag", "coptidice"])
+def test_baseline_units_are_osrls_whatever_the_dt_tokens(algo: str) -> None:
+    """The cpu preset shrinks the DT's tokens (R x 0.002, C x 0.02). The baselines must still
+    train in OSRL's units (R x 0.1, C x 1) with a threshold in the same units: fed the DT's
+    scales, a Lagrangian actor's penalty would weigh 50x less against Q_r."""
+    task = TaskSpec("tiny", "", 3, 4, 2, 10.0, 0.0, 5.0, (10.0,))
+    cpu = preset("cpu", algo=algo, **TINY)
+    assert (cpu.model.reward_scale, cpu.model.cost_scale) == (0.002, 0.02)  # the trap
+    built = {
+        name: trainer_mod._instantiate(
+            preset(name, algo=algo, **TINY), task, _dataset(), (10.0, 40.0), torch.device("cpu")
+        )
+        for name in ("cpu", "cpu-small")
+    }
+    for algo_obj, table in built.values():
+        assert table.data.reward.tolist() == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+        assert table.data.cost.tolist() == [1, 0, 0, 0, 0, 2]
+        # κ(1 − γ^T)/((1 − γ)T) at T = 3, γ = 0.99, in cost units x 1
+        want = [k * (1 - 0.99**3) / (0.01 * 3) for k in (10.0, 40.0)]
+        assert algo_obj.qc_thres.tolist() == pytest.approx(want, rel=1e-6)
+    scaled = preset("cpu", algo=algo, **TINY, mlp_reward_scale=0.5, mlp_cost_scale=2.0)
+    algo_obj, table = trainer_mod._instantiate(
+        scaled, task, _dataset(), (10.0,), torch.device("cpu")
+    )
+    assert table.data.cost.tolist() == [2, 0, 0, 0, 0, 4]
+    assert float(algo_obj.qc_thres[0]) == pytest.approx(2 * 10 * (1 - 0.99**3) / 0.03, rel=1e-6)
+
+
 @pytest.mark.parametrize("algo", ["bcq-lag", "bear-lag", "coptidice"])
 def test_each_kappa_of_a_stacked_run_follows_its_own_run(algo: str) -> None:
     both, table = _build(algo, (10.0, 40.0), seed=3)
@@ -223,6 +252,8 @@ def test_baselines_refuse_target_sweeps(tmp_path: Path) -> None:
         ("gamma", 1.0),
         ("pid", (0.1, 0.1)),
         ("mlp_lr", -1.0),
+        ("mlp_reward_scale", 0.0),
+        ("mlp_cost_scale", float("nan")),
     ],
 )
 def test_bad_baseline_config_is_named(field: str, value: Any, tmp_path: Path) -> None:

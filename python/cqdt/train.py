@@ -102,6 +102,10 @@ def validate(cfg: TrainConfig) -> None:
             "TrainConfig.mlp_batch_size, mlp_vae_hidden and mlp_hidden must be >= 1, got "
             f"{mlp.mlp_batch_size}, {mlp.mlp_vae_hidden}, {mlp.mlp_hidden}"
         )
+    for name in ("mlp_reward_scale", "mlp_cost_scale"):
+        scale = float(getattr(mlp, name))
+        if not (math.isfinite(scale) and scale > 0):
+            raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {scale}")
     if mlp.mlp_lr is not None and not (math.isfinite(mlp.mlp_lr) and mlp.mlp_lr > 0):
         raise ConfigError(f"TrainConfig.mlp_lr must be finite and > 0, got {mlp.mlp_lr}")
     if not (math.isfinite(mlp.gamma) and 0 < mlp.gamma < 1):

@@ -120,6 +120,15 @@ class BaselineConfig:
         "(bc, bcq-lag, bear-lag 1e-3; coptidice 1e-4)",
     )
     gamma: float = field(0.99, "discount of the baselines' critics (and their cost threshold)")
+    # Not the DT's token scales (ModelConfig.reward_scale / cost_scale): the cpu preset
+    # shrinks those to O(1) tokens, and a critic fed rewards x 0.002 and costs x 0.02 would
+    # weigh its PID-Lagrangian penalty 50x less against Q_r than OSRL's baselines do.
+    mlp_reward_scale: float = field(
+        0.1, "rewards x this for the baselines' critics (OSRL's bcql, bearl, coptidice: 0.1)"
+    )
+    mlp_cost_scale: float = field(
+        1.0, "costs x this for the baselines' critics and cost threshold (OSRL: 1.0)"
+    )
     pid: tuple[float, ...] = field(
         (0.1, 0.003, 0.001), "PID gains (KP, KI, KD) of bcq-lag's and bear-lag's multiplier"
     )

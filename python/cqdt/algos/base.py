@@ -116,7 +116,7 @@ class Baseline(nn.Module):
         self.gamma, self.hidden = cfg.baselines.gamma, tuple(cfg.baselines.mlp_hidden)
         # OSRL's threshold for the Lagrangian baselines: κ(1−γ^T)/((1−γ)T), no 1.5 factor.
         thres = [
-            discounted_threshold(k, cfg.baselines.gamma, episode_len) * cfg.model.cost_scale
+            discounted_threshold(k, cfg.baselines.gamma, episode_len) * cfg.baselines.mlp_cost_scale
             for k in self.kappas
         ]
         self.register_buffer("qc_thres", torch.tensor(thres, dtype=torch.float32))

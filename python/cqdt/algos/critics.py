@@ -112,8 +112,8 @@ class LagrangianCritics:
         f_c = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=True)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"])
         return (
-            to_rtg_units(q_r, scale=self.cfg.model.reward_scale, units=units, factor=f_r),
-            to_rtg_units(q_c, scale=self.cfg.model.cost_scale, units=units, factor=f_c),
+            to_rtg_units(q_r, scale=self.cfg.baselines.mlp_reward_scale, units=units, factor=f_r),
+            to_rtg_units(q_c, scale=self.cfg.baselines.mlp_cost_scale, units=units, factor=f_c),
         )
 
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:
@@ -170,7 +170,7 @@ class CQLValues:
         arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
         factor = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=False)
         v = self.raw_v(arrays["observations"])[None]
-        q_r = to_rtg_units(v, scale=self.cfg.model.reward_scale, units=units, factor=factor)
+        q_r = to_rtg_units(v, scale=self.cfg.baselines.mlp_reward_scale, units=units, factor=factor)
         return q_r, np.zeros_like(q_r)
 
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:

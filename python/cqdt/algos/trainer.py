@@ -76,7 +76,10 @@ def _instantiate(
 ) -> tuple[Baseline, TransitionTable]:
     """`cfg.algo` for `kappas` over `dataset`, and its data table, on `device`."""
     table = TransitionTable(
-        dataset, reward_scale=cfg.model.reward_scale, cost_scale=cfg.model.cost_scale, device=device
+        dataset,
+        reward_scale=cfg.baselines.mlp_reward_scale,
+        cost_scale=cfg.baselines.mlp_cost_scale,
+        device=device,
     )
     algo = MLP_BASELINES[cfg.algo](
         kappas, task.obs_dim, task.act_dim, task.episode_len, cfg, table
