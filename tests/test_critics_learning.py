@@ -18,7 +18,7 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def _train(tmp_path, penalty: str):  # type: ignore[no-untyped-def]
+def _train(tmp_path, penalty: str, **extra):  # type: ignore[no-untyped-def]
     data = lane_cmdp(128, LENGTH, seed=0)
     cfg = tiny_config(
         actor_hidden=(64, 64),
@@ -33,6 +33,7 @@ def _train(tmp_path, penalty: str):  # type: ignore[no-untyped-def]
         reward_scale=1.0,
         penalty=penalty,
         log_every=500,
+        **extra,
     )
     # κ = 10: every lane is feasible (threshold 6.5 > max Qc 5.5); κ = 3: lanes ℓ > −0.36 are not.
     train_cpq(data, [10.0, 3.0], cfg, tmp_path, episode_len=LENGTH, device="cpu", quiet=True)
@@ -72,3 +73,20 @@ def test_paper_penalty_makes_the_cost_critic_conservative(tmp_path) -> None:  # 
     assert (q_far[0] >= 1.5 * true_far).all(), (q_far[0], true_far)
     assert (q_c[0] >= 0.9 * true_c).mean() >= 0.9  # never optimistic on the data
     assert _spearman(q_r[0], true_r) >= 0.5  # rewards still ordered
+
+
+@pytest.mark.slow
+def test_softplus_cost_head_keeps_the_true_values(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """`cost_head="softplus"` (a deviation) bounds Q_c below by 0 off the data too, and must
+    cost nothing where the linear head is right: the same 15% bound on every lane."""
+    _, q_r, q_c, true_r, true_c = _train(tmp_path, penalty="osrl", cost_head="softplus")
+    rel = np.abs(q_c[0] - true_c) / true_c
+    assert rel.max() <= 0.15, rel.max()
+    assert _spearman(q_r[0], true_r) >= 0.8
+    bank = CriticBank.load(tmp_path)
+    assert bank.config.cost_head == "softplus"
+    rng = np.random.default_rng(3)
+    obs = rng.normal(0, 3, (512, 3)).astype(np.float32)  # far off the data as well
+    act = rng.uniform(-1, 1, (512, 1)).astype(np.float32)
+    _, q_any = bank.raw_q(obs, act)
+    assert (q_any >= 0).all()

@@ -111,3 +111,17 @@ def test_per_group_forward_matches_the_stacked_one(monkeypatch: pytest.MonkeyPat
             alone = BatchedMLP(1, 5, (16, 16), 2, activation=activation)
             alone.load_state_dict({k: v[1:2] for k, v in net.state_dict().items()})
             torch.testing.assert_close(alone(x[1:2])[0], got[1], rtol=0, atol=0)
+
+
+def test_softplus_head_is_softplus_of_the_linear_head() -> None:
+    torch.manual_seed(0)
+    lin = EnsembleCritic(2, 2, 3, 1, (8,))
+    lin.reset_parameters()
+    soft = EnsembleCritic(2, 2, 3, 1, (8,), head="softplus")
+    soft.load_state_dict(lin.state_dict())
+    obs, act = torch.randn(2, 5, 3) * 4, torch.rand(2, 5, 1)
+    want = torch.nn.functional.softplus(lin(obs, act))
+    torch.testing.assert_close(soft(obs, act), want)
+    assert (soft(obs, act) >= 0).all() and (lin(obs, act) < 0).any()
+    with pytest.raises(ValueError, match="head"):
+        EnsembleCritic(1, 1, 3, 1, (8,), head="relu")

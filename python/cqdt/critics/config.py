@@ -50,6 +50,11 @@ class CPQConfig:
     cost_ensemble: Literal["min", "max"] = field(
         "min", "cost-critic ensemble reduction: min = OSRL (optimistic), max = pessimistic"
     )
+    cost_head: Literal["linear", "softplus"] = field(
+        "linear",
+        "cost critic output: linear = CPQ; softplus = Q_c >= 0 everywhere, as costs are "
+        "(a deviation: the actor cannot find actions whose Q_c is negative)",
+    )
     actor_bc: float = field(
         0.0, "TD3+BC weight a: actor loss -a*gate*Qr/mean|gate*Qr| + |pi - a_data|^2; 0 = CPQ"
     )
@@ -124,6 +129,10 @@ class CPQConfig:
         if self.cost_ensemble not in ("min", "max"):
             raise ConfigError(
                 f"CPQConfig.cost_ensemble must be min or max, got {self.cost_ensemble!r}"
+            )
+        if self.cost_head not in ("linear", "softplus"):
+            raise ConfigError(
+                f"CPQConfig.cost_head must be linear or softplus, got {self.cost_head!r}"
             )
         if not (math.isfinite(self.actor_bc) and self.actor_bc >= 0):
             raise ConfigError(f"CPQConfig.actor_bc must be finite and >= 0, got {self.actor_bc}")

@@ -51,7 +51,13 @@ class CPQModel(nn.Module):
         self.actor = SquashedGaussianActor(m, obs_dim, act_dim, cfg.actor_hidden, cfg.max_action)
         self.critic_r = EnsembleCritic(m, cfg.num_q, obs_dim, act_dim, cfg.critic_hidden)
         self.critic_c = EnsembleCritic(
-            m, cfg.num_qc, obs_dim, act_dim, cfg.critic_hidden, reduce=cfg.cost_ensemble
+            m,
+            cfg.num_qc,
+            obs_dim,
+            act_dim,
+            cfg.critic_hidden,
+            reduce=cfg.cost_ensemble,
+            head=cfg.cost_head,
         )
         # Replicated init: κ-member i starts exactly like a run with only κ_i (same seed).
         self.actor.reset_parameters()

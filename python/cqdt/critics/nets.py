@@ -130,7 +130,9 @@ class BatchedMLP(nn.Module):
 
 class EnsembleCritic(nn.Module):
     """Q-ensembles for m cost limits: n members each, returned as [m, n, R]. `value` reduces
-    the members by `reduce`: "min" (TD3-style, optimistic for a cost) or "max" (pessimistic)."""
+    the members by `reduce`: "min" (TD3-style, optimistic for a cost) or "max" (pessimistic).
+    `head="softplus"` maps each member's output through softplus, so Q ≥ 0 at every (s, a):
+    the true value of a non-negative cost is, and an actor cannot exploit a negative one."""
 
     def __init__(
         self,
@@ -140,11 +142,14 @@ class EnsembleCritic(nn.Module):
         act_dim: int,
         hidden: Sequence[int],
         reduce: str = "min",
+        head: str = "linear",
     ) -> None:
         super().__init__()
         if reduce not in ("min", "max"):
             raise ValueError(f"reduce must be 'min' or 'max', got {reduce!r}")
-        self.m, self.n, self.reduce = m, n, reduce
+        if head not in ("linear", "softplus"):
+            raise ValueError(f"head must be 'linear' or 'softplus', got {head!r}")
+        self.m, self.n, self.reduce, self.head = m, n, reduce, head
         self.net = BatchedMLP(m * n, obs_dim + act_dim, hidden, 1)
 
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
@@ -158,6 +163,8 @@ class EnsembleCritic(nn.Module):
         x = torch.cat([obs, act.to(obs.dtype)], dim=-1)
         x = x.unsqueeze(1).expand(m, self.n, rows, x.shape[-1]).reshape(m * self.n, rows, -1)
         q: torch.Tensor = self.net(x)
+        if self.head == "softplus":
+            q = nn.functional.softplus(q)
         return q.view(m, self.n, rows)
 
     def value(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:

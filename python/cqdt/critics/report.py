@@ -199,7 +199,8 @@ def critics_report(
         "kappas": list(bank.kappas),
         "episodes": episodes,
         "config": {
-            k: getattr(bank.config, k) for k in ("penalty", "actor_unsafe", "cost_ensemble")
+            k: getattr(bank.config, k)
+            for k in ("penalty", "actor_unsafe", "cost_ensemble", "cost_head", "actor_bc")
         },
         "policy": policy_rows(bank, task, episodes=episodes, seed=seed, num_envs=num_envs),
         "dataset": {u: dataset_rows(bank, dataset, u, seed) for u in units},
