@@ -222,6 +222,19 @@ CPQ_PRESETS: dict[str, dict[str, Any]] = {
         "checkpoint_every": 500,
         "log_every": 500,
     },
+    # Targets that move 5x faster, so DroneRun's costs (first at step 110, median) reach
+    # s_0 within the budget: 1500 updates at tau = 0.01 propagate a cost about 15 target
+    # time constants back, 4000 at tau = 0.05 about 200. The softplus cost head (a
+    # deviation) keeps Q_c >= 0. Measured on DroneRun: docs/RESULTS.md, "Critics whose
+    # costs reach s_0".
+    "fast-targets": {
+        "base": "quickstart",
+        "update_steps": 4000,
+        "tau": 0.05,
+        "cost_head": "softplus",
+        "checkpoint_every": 1000,
+        "log_every": 500,
+    },
     # A few hundred updates: exercises the pipeline, learns little (tests, fault injection).
     "smoke": {
         "base": "cpu-small",
