@@ -209,7 +209,8 @@ PRESETS: dict[str, dict[str, object]] = {
         "mlp_hidden": (64, 64),
         "mlp_vae_hidden": 64,
         "mlp_batch_size": 256,
-        "mlp_reward_scale": 0.05,  # QDT's CQL critic on the toy, as tuned with the DT's
+        # QDT's CQL critic on the toy keeps the scales it was tuned with (the DT's above)
+        "mlp_reward_scale": 0.05,
         "mlp_cost_scale": 0.05,
         "eval_every": 0,
         "eval_episodes": 1,

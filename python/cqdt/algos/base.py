@@ -80,6 +80,7 @@ class TransitionTable:
         self.init_share = float(is_init.mean())
         self.obs_std = put(arrays["observations"].std(0, keepdims=True))
         self.act_std = put(arrays["actions"].std(0, keepdims=True))
+        self.reward_scale, self.cost_scale = float(reward_scale), float(cost_scale)
         self.device = device
 
     def __len__(self) -> int:
@@ -114,9 +115,10 @@ class Baseline(nn.Module):
         self.m, self.obs_dim, self.act_dim = len(self.kappas), obs_dim, act_dim
         self.max_action = 1.0  # every bullet task's (and the toy's) action bound
         self.gamma, self.hidden = cfg.baselines.gamma, tuple(cfg.baselines.mlp_hidden)
-        # OSRL's threshold for the Lagrangian baselines: κ(1−γ^T)/((1−γ)T), no 1.5 factor.
+        # OSRL's threshold for the Lagrangian baselines: κ(1−γ^T)/((1−γ)T), no 1.5 factor,
+        # in the cost units of the table the critics learn from.
         thres = [
-            discounted_threshold(k, cfg.baselines.gamma, episode_len) * cfg.baselines.mlp_cost_scale
+            discounted_threshold(k, cfg.baselines.gamma, episode_len) * table.cost_scale
             for k in self.kappas
         ]
         self.register_buffer("qc_thres", torch.tensor(thres, dtype=torch.float32))
