@@ -346,3 +346,16 @@ def test_every_train_option_is_in_one_part_and_help_groups_them(capsys):
         assert f"{name} options:" in out
     model_group = out.index("model options:")
     assert model_group < out.index("--embedding-dim", model_group) < out.index("optim options:")
+
+
+def test_critics_help_names_every_preset(capsys: pytest.CaptureFixture[str]) -> None:
+    """`cqdt critics --help` lists the presets from their tables, so a new one shows up."""
+    from cqdt.critics.config import CPQ_PRESETS
+    from cqdt.presets import PRESETS
+
+    with pytest.raises(SystemExit):
+        main(["critics", "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "fast-targets" in CPQ_PRESETS
+    for name in [*CPQ_PRESETS, *PRESETS]:
+        assert f"{name}," in out or f"{name};" in out or f"{name})" in out, name

@@ -19,7 +19,8 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from cqdt.critics.config import CPQConfig
+    from cqdt.critics.config import CPQ_PRESETS, CPQConfig
+    from cqdt.presets import PRESETS
 
     parser.add_argument("--dataset", required=True, help="DSRL-format HDF5 file")
     parser.add_argument("--out", required=True, help="run directory (resumed if it exists)")
@@ -43,9 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--preset",
         default="paper",
-        help="base config, a CPQ preset (paper, cpu-small, quickstart, toy, smoke; "
+        help=f"base config, a CPQ preset ({', '.join(CPQ_PRESETS)}; "
         "cqdt.critics.config.CPQ_PRESETS); single options below override it. With "
-        "--critics bcq-lag/bear-lag: a TrainConfig preset (paper, cpu, cpu-small, toy, budget)",
+        f"--critics bcq-lag/bear-lag: a TrainConfig preset ({', '.join(PRESETS)})",
     )
     parser.add_argument(
         "--critics",
