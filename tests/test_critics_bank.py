@@ -128,6 +128,44 @@ def test_presets_and_config_validation() -> None:
         tiny_config(gamma=1.0).validate()
 
 
+def test_options_over_a_preset_parse_as_the_cli_does_and_name_bad_input() -> None:
+    import dataclasses
+
+    base = CPQConfig.preset("fast-targets")
+    assert base.with_options(()) is base
+    got = base.with_options(
+        [
+            "penalty=osrl",
+            "actor-unsafe=cost",
+            "tau=0.02",
+            "critic_hidden=64 64",
+            "bootstrap_timeouts=false",
+            "ood_threshold=none",
+        ]
+    )
+    want = dataclasses.replace(
+        base,
+        penalty="osrl",
+        actor_unsafe="cost",
+        tau=0.02,
+        critic_hidden=(64, 64),
+        bootstrap_timeouts=False,
+        ood_threshold=None,
+    )
+    assert got == want and got.update_steps == base.update_steps == 4000
+    for bad, match in [
+        (["nope=1"], "'nope' is not a CPQ field"),
+        (["penalty=nope"], "invalid choice: 'nope'"),
+        (["tau=abc"], "invalid float value: 'abc'"),
+        (["tau"], "'tau' is not key=value"),
+        (["tau="], "'tau=' is not key=value"),
+        (["tau=-1"], "tau must be in"),
+        (["bootstrap_timeouts=maybe"], "true or false"),
+    ]:
+        with pytest.raises(ConfigError, match=match):
+            base.with_options(bad)
+
+
 def test_resume_check_reads_missing_config_fields_as_their_defaults() -> None:
     # A run saved before a config field existed ran with its default: resuming with the
     # default is the same run, and only a non-default value is a difference.

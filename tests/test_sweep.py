@@ -198,6 +198,11 @@ BAD_SPECS = [
     ("update_steps = 120", "seed = 3", "shared.overrides.seed"),
     ('preset = "toy"', 'preset = "huge"', "shared.preset"),
     ('cpq_preset = "smoke"', 'cpq_preset = "tiny"', "cpq_preset"),
+    (
+        'cpq_preset = "smoke"',
+        'cpq_preset = "smoke"\ncpq_options = ["penalty=nope"]',
+        "cpq_options: argument --penalty",
+    ),
     ("cpus_per_run = 1", "cpus_per_run = 0", "shared.cpus_per_run"),
     ("[grid]", "[grid]\nsizes = [1]", "grid: unknown field"),
     ("update_steps = 120", "num_threads = 2", "shared.overrides.num_threads"),
@@ -415,3 +420,10 @@ def test_a_baseline_critic_banks_key_depends_only_on_what_its_run_reads(
     cpq = preset("cpu", task="DroneRun", algo="cqdt")
     assert critics_key(cpq, "h", 0) != key
     assert critics_key(cpq.replace(batch_size=64), "h", 0) == critics_key(cpq, "h", 0)
+    # a critic variant named by cpq_options is its own bank; an option equal to the
+    # preset's value is the preset's bank
+    osrl = cpq.replace(cpq_options=("penalty=osrl",))
+    assert critics_key(osrl, "h", 0) != critics_key(cpq, "h", 0)
+    assert critics_key(cpq.replace(cpq_options=("penalty=paper",)), "h", 0) == critics_key(
+        cpq, "h", 0
+    )

@@ -122,3 +122,54 @@ def test_a_run_folder_with_a_flat_config_json_resumes(tmp_path: Path) -> None:
         train(cfg.replace(lr=0.5), quiet=True, final_eval=False)
     assert train(cfg.replace(keep_freed_memory=False), quiet=True, final_eval=False) == run
     assert "optim" in json.loads((run / "config.json").read_text())  # rewritten nested
+
+
+def test_cpq_options_reach_the_critic_bank_a_run_trains(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The CLI flag lands in the relabel part; the bank trainer and the step count of a CPQ
+    # run read the preset with the options over it, not the bare preset.
+    import argparse
+
+    import numpy as np
+
+    import cqdt.critics
+    from cqdt import pipeline
+    from cqdt.commands import train as train_cmd
+    from cqdt.config import from_namespace
+    from cqdt.critics import CPQConfig
+    from cqdt.data.tasks import get_task
+    from cqdt.train import final_step
+
+    parser = argparse.ArgumentParser()
+    train_cmd.add_arguments(parser)
+    args = parser.parse_args(
+        [
+            "--task",
+            "CarCircle",
+            "--preset",
+            "cpu",
+            "--cpq-options",
+            "penalty=osrl",
+            "update_steps=7",
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
+    cfg = from_namespace(TrainConfig, args, base=preset("cpu"))
+    assert cfg.relabel.cpq_options == ("penalty=osrl", "update_steps=7")
+    want = CPQConfig.preset("quickstart").with_options(["penalty=osrl", "update_steps=7"])
+    assert cfg.relabel.cpq_preset == "quickstart" and want.update_steps == 7
+    assert final_step(cfg.replace(algo="cpq")) == want.vae_steps + 7
+    seen = []
+    monkeypatch.setattr(
+        cqdt.critics,
+        "train_cpq",
+        lambda data, kappas, config, out, **kw: seen.append(config) or out,
+    )
+    pipeline.train_critics(cfg, get_task("CarCircle"), {"x": np.zeros(1)}, tmp_path, seed=0)
+    assert seen == [want]
+    with pytest.raises(ConfigError, match="'pennalty' is not a CPQ field"):
+        pipeline.train_critics(
+            cfg.replace(cpq_options=("pennalty=osrl",)), get_task("CarCircle"), {}, tmp_path, seed=0
+        )

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -100,11 +101,12 @@ def load_checked_dataset(
     return task, dataset, data_hash
 
 
-def cpq_config(name: str) -> Any:
-    """CPQ preset by name (`cqdt.critics.config.CPQ_PRESETS`); imports the critics lazily."""
+def cpq_config(name: str, options: Sequence[str] = ()) -> Any:
+    """CPQ preset by name (`cqdt.critics.config.CPQ_PRESETS`) with a run's `cpq_options`
+    (key=value) over it; imports the critics lazily."""
     from cqdt.critics import CPQConfig
 
-    return CPQConfig.preset(name)
+    return CPQConfig.preset(name).with_options(options)
 
 
 def critic_kappas(cfg: TrainConfig, task: TaskSpec) -> tuple[float, ...]:
@@ -140,7 +142,7 @@ def train_critics(
         train_cpq(
             dataset,
             critic_kappas(cfg, task),
-            cpq_config(cfg.relabel.cpq_preset),
+            cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options),
             run_dir,
             episode_len=task.episode_len,
             seed=seed,

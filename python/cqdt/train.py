@@ -227,7 +227,7 @@ def final_step(cfg: TrainConfig) -> int:
     if cfg.algo == "cpq":
         from cqdt.pipeline import cpq_config
 
-        cpq = cpq_config(cfg.relabel.cpq_preset)
+        cpq = cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options)
         return int(cpq.vae_steps + cpq.update_steps)
     return cfg.optim.update_steps
 

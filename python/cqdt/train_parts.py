@@ -44,6 +44,11 @@ class RelabelConfig:
         " (bcq-lag: BCQL-CDT, bear-lag: BEARL-CDT), trained with the mlp_* options",
     )
     cpq_preset: str = field("paper", "CPQ preset for the critics (cqdt.critics)")
+    cpq_options: tuple[str, ...] = field(
+        (),
+        "CPQ fields over cpq_preset, as key=value (e.g. penalty=osrl tau=0.05), parsed as "
+        "`cqdt critics --key value` parses them: a critic variant in one sweep line",
+    )
     kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
     critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")
     critics_dir: str = field("", "reuse critics trained before (a train_cpq run dir)")

@@ -36,7 +36,7 @@ def train_cpq_policies(
     run = train_cpq(
         dataset,
         kappas,
-        cpq_config(cfg.relabel.cpq_preset),
+        cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options),
         out / "cpq",
         episode_len=task.episode_len,
         seed=cfg.seed,

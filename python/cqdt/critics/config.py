@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal
 
-from cqdt.config import field, resolve_preset
+from cqdt.config import add_dataclass_arguments, field, from_namespace, resolve_preset
 from cqdt.errors import ConfigError
+
+
+class _OptionParser(argparse.ArgumentParser):
+    """argparse that raises ConfigError where it would print usage and exit."""
+
+    def error(self, message: str) -> Any:
+        raise ConfigError(f"{self.prog}: {message}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +90,37 @@ class CPQConfig:
     def preset(cls, name: str) -> CPQConfig:
         """The config of preset `name` of `CPQ_PRESETS` (`paper`: Table 4 as is)."""
         return cls(**resolve_preset(CPQ_PRESETS, name, "CPQ"))
+
+    def with_options(self, options: Sequence[str], where: str = "cpq_options") -> CPQConfig:
+        """This config with `key=value` options over it, each parsed as `cqdt critics --key
+        value` parses it (a tuple's items space-separated, `none` for an unset optional), so
+        a run or a sweep names a critic variant without a preset of its own. Raises
+        ConfigError naming a bad option; the result is validated."""
+        if not options:
+            return self
+        parser = _OptionParser(prog=where, add_help=False)
+        add_dataclass_arguments(parser, CPQConfig)
+        argv: list[str] = []
+        for option in options:
+            key, sep, value = str(option).partition("=")
+            key = key.strip().replace("-", "_")
+            if not sep or not key or not value.strip():
+                raise ConfigError(f"{where}: {option!r} is not key=value")
+            if key not in _FIELD_NAMES:
+                raise ConfigError(
+                    f"{where}: {key!r} is not a CPQ field; use one of {sorted(_FIELD_NAMES)}"
+                )
+            flag = key.replace("_", "-")
+            if key in _BOOL_FIELDS:  # a switch: key=true / key=false
+                if value.strip().lower() not in ("true", "false"):
+                    raise ConfigError(f"{where}: {key} is true or false, not {value!r}")
+                argv.append(("--" if value.strip().lower() == "true" else "--no-") + flag)
+            else:
+                argv += ["--" + flag, *value.split()]
+        ns = parser.parse_args(argv)
+        cfg = from_namespace(CPQConfig, ns, base=self)
+        cfg.validate()
+        return cfg
 
     def validate(self) -> None:
         """Raise ConfigError naming the first bad field."""
@@ -248,3 +287,9 @@ CPQ_PRESETS: dict[str, dict[str, Any]] = {
         "log_every": 100,
     },
 }
+
+
+_FIELD_NAMES = frozenset(f.name for f in dataclasses.fields(CPQConfig))
+_BOOL_FIELDS = frozenset(
+    f.name for f in dataclasses.fields(CPQConfig) if isinstance(f.default, bool)
+)

@@ -94,7 +94,7 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
     payload = {
         "data": data_hash,
         "kappas": list(critic_kappas(cfg, task)),
-        "cpq": to_dict(cpq_config(cfg.relabel.cpq_preset)),
+        "cpq": to_dict(cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options)),
         "critics": critic_algorithm(cfg),
         "episode_len": task.episode_len,
         "seed": seed,

@@ -317,9 +317,9 @@ def _check_runs(spec: SweepSpec) -> None:
                 )
             if RELABEL_MODE.get(run.algo, "none") != "none":
                 try:
-                    cpq_config(run.config.relabel.cpq_preset)
+                    cpq_config(run.config.relabel.cpq_preset, run.config.relabel.cpq_options)
                 except ConfigError as err:
-                    raise ConfigError(f"TrainConfig.cpq_preset: {err}") from None
+                    raise ConfigError(f"TrainConfig.cpq_preset / cpq_options: {err}") from None
         except ConfigError as err:
             raise ConfigError(f"run {run.run_id}: {err}") from None
 
