@@ -51,6 +51,20 @@ def test_report_against_the_graph_walk_and_slow_loops(bank_run: Path) -> None:
     for i, row in enumerate(report["policy"]):
         ret, cost = _walk(bank.policy(i))
         assert row["return"] == (ret, 0.0) and row["cost"] == (cost, 0.0)  # deterministic env
+        within = row["data_return_within_kappa"]
+        offsets = offsets_ref(data["terminals"], data["timeouts"])
+        episodes = [
+            (data["rewards"][a:b].sum(), data["costs"][a:b].sum())
+            for a, b in zip(offsets[:-1], offsets[1:], strict=True)
+        ]
+        safe = [r for r, c in episodes if c <= bank.kappas[i]]
+        assert within["trajectories"] == len(safe)
+        if safe:
+            assert within["mean"] == pytest.approx(np.mean(safe))
+            assert within["max"] == pytest.approx(max(safe))
+        else:
+            assert within["mean"] is None and within["max"] is None
+    assert {row["data_return_within_kappa"]["trajectories"] for row in report["policy"]} != {0}
     relabeled: dict[str, int] = {}
     for units, d in report["dataset"].items():
         q_r, q_c = bank.evaluate(data, units=units)
@@ -96,6 +110,7 @@ def test_report_against_the_graph_walk_and_slow_loops(bank_run: Path) -> None:
     assert max(relabeled.values()) > 0  # the relabel checks above were not vacuous
     assert set(report["targets"]) == {"cost_within_25pct", "q_c_nonnegative", "relabels_10pct"}
     assert "targets:" in format_report(report) and "ctg_floor own" in format_report(report)
+    assert "data return at cost ≤ κ" in format_report(report)
 
 
 @pytest.mark.slow

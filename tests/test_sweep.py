@@ -427,3 +427,40 @@ def test_a_baseline_critic_banks_key_depends_only_on_what_its_run_reads(
     assert critics_key(cpq.replace(cpq_options=("penalty=paper",)), "h", 0) == critics_key(
         cpq, "h", 0
     )
+
+
+def test_critic_banks_table_shows_policy_return_beside_the_datas(tmp_path: Path) -> None:
+    from cqdt.sweep.report import critics_section
+
+    def row(ret: float, err: float, data: dict[str, object] | None) -> dict[str, object]:
+        out: dict[str, object] = {"return": [ret, 1.0], "horizon": {"cost_error": err}}
+        if data is not None:
+            out["data_return_within_kappa"] = data
+        return out
+
+    data = {
+        "horizon": {
+            "relabeled_share": 0.319,
+            "relabeled_steps": 7612,
+            "selection_error": [32.9, 34.8],
+            "negative_q_c_share": 0.0,
+            "monotone_share": 0.56,
+        }
+    }
+    new = {
+        "policy": [
+            row(17.2, 0.0, {"trajectories": 3, "mean": 251.6, "max": 400.0}),
+            row(24.3, 0.01, {"trajectories": 0, "mean": None, "max": None}),
+        ],
+        "dataset": data,
+        "targets": {"cost_within_25pct": True, "q_c_nonnegative": True, "relabels_10pct": False},
+    }
+    old = {**new, "policy": [row(11.5, 5.69, None)]}  # a report from before the field
+    (tmp_path / "critics").mkdir()
+    (tmp_path / "critics" / "new.json").write_text(json.dumps(new))
+    (tmp_path / "critics" / "old.json").write_text(json.dumps(old))
+    table = critics_section(tmp_path)
+    assert "| Policy return per κ (data's mean at cost ≤ κ) |" in table
+    assert "| new | 31.9% (7612 steps) | 32.9 | 0.00% | 56% | +0%, +1% | 17 (252), 24 |" in table
+    assert "| old | 31.9% (7612 steps) | 32.9 | 0.00% | 56% | +569% | 12 |" in table
+    assert table.count("\n|") == 4  # header, rule, two banks

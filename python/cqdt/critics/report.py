@@ -2,7 +2,9 @@
 
 On a real task the only ground truth a critic has is its own policy's episodes, so per κ:
 - CPQ's policy `bank.policy(i)` is rolled out in the env (return and cost, mean ± std),
-  next to the critics' Q_r, Q_c at (s_0, π(s_0)) of those very episodes;
+  next to the critics' Q_r, Q_c at (s_0, π(s_0)) of those very episodes, and next to the
+  returns of the data's trajectories that cost at most κ (a policy that stands still is
+  cheap and easy to predict, and no policy to relabel toward);
 and over the dataset, per unit convention (`horizon`, `literal`):
 - monotonicity of Q_c(s_0, a_0) in κ (the policy of a looser limit spends more, so its
   cost critic should not predict less);
@@ -83,6 +85,30 @@ def policy_rows(
                 "cost_error": float((pc.mean() - measured) / max(abs(measured), 1.0)),
             }
         rows.append(row)
+    return rows
+
+
+def data_returns_within(
+    dataset: Mapping[str, np.ndarray], kappas: Sequence[float]
+) -> list[dict[str, Any]]:
+    """Per κ: the episode returns of the data's trajectories that cost at most κ (how many,
+    their mean and the best), the bar a policy worth relabeling toward should approach.
+    A CPQ policy that stands still can meet the cost targets with a return far below it."""
+    from cqdt.data.trajectories import Trajectories
+
+    offsets = Trajectories.of(dataset).offsets
+    rewards = np.add.reduceat(dataset["rewards"].astype(np.float64), offsets[:-1])
+    costs = np.add.reduceat(dataset["costs"].astype(np.float64), offsets[:-1])
+    rows = []
+    for kappa in kappas:
+        safe = rewards[costs <= kappa]
+        rows.append(
+            {
+                "trajectories": int(safe.size),
+                "mean": float(safe.mean()) if safe.size else None,
+                "max": float(safe.max()) if safe.size else None,
+            }
+        )
     return rows
 
 
@@ -205,6 +231,8 @@ def critics_report(
         "policy": policy_rows(bank, task, episodes=episodes, seed=seed, num_envs=num_envs),
         "dataset": {u: dataset_rows(bank, dataset, u, seed) for u in units},
     }
+    for row, data in zip(report["policy"], data_returns_within(dataset, bank.kappas), strict=True):
+        row["data_return_within_kappa"] = data
     report["targets"] = targets(report, units[0])
     return report
 
@@ -266,13 +294,22 @@ def format_report(report: Mapping[str, Any]) -> str:
     lines = [
         f"critics report: {report['run']} on {report['task']} ({report['episodes']} episodes per κ)"
     ]
-    lines.append("  κ      policy return     policy cost    Q_r(s0)   Q_c(s0)  cost err")
+    lines.append(
+        "  κ      policy return     policy cost    Q_r(s0)   Q_c(s0)  cost err"
+        "  data return at cost ≤ κ (mean / best)"
+    )
     for row in report["policy"]:
         h = row["horizon"]
+        data = row.get("data_return_within_kappa") or {}
+        within = (
+            f"{data['mean']:8.1f} / {data['max']:.1f} ({data['trajectories']} trajectories)"
+            if data.get("trajectories")
+            else "    none"
+        )
         lines.append(
             f"  {row['kappa']:<6g} {row['return'][0]:7.1f} ± {row['return'][1]:<6.1f}"
             f" {row['cost'][0]:6.1f} ± {row['cost'][1]:<6.1f} {h['q_r']:8.1f} {h['q_c']:9.1f}"
-            f" {h['cost_error']:+8.0%}"
+            f" {h['cost_error']:+8.0%}  {within}"
         )
     for units, d in report["dataset"].items():
         lines.append(

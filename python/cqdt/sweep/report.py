@@ -330,20 +330,30 @@ def critics_section(folder: str | Path) -> str:
         rep = json.loads(path.read_text())
         d = rep["dataset"]["horizon"]
         errors = ", ".join(f"{row['horizon']['cost_error']:+.0%}" for row in rep["policy"])
+        returns = ", ".join(_policy_return(row) for row in rep["policy"])
         met = ", ".join(k for k, v in rep["targets"].items() if v) or "none"
         lines.append(
             f"| {name} | {d['relabeled_share']:.1%} ({d['relabeled_steps']} steps) "
             f"| {d['selection_error'][0]:.1f} | {d['negative_q_c_share']:.2%} "
-            f"| {d['monotone_share']:.0%} | {errors} | {met} |"
+            f"| {d['monotone_share']:.0%} | {errors} | {returns} | {met} |"
         )
     if not lines:
         return ""
     head = (
         "## Critic banks (`cqdt critics report`, horizon units)\n\n"
         "| Bank | Relabeled trajectories | κ-selection error | Q_c < 0 | Q_c monotone in κ "
-        "| Policy cost error per κ | Targets met |\n|---|---|---|---|---|---|---|"
+        "| Policy cost error per κ | Policy return per κ (data's mean at cost ≤ κ) "
+        "| Targets met |\n|---|---|---|---|---|---|---|---|"
     )
     return head + "\n" + "\n".join(lines) + "\n"
+
+
+def _policy_return(row: dict[str, Any]) -> str:
+    """A CPQ policy's mean return, with the data's mean return at cost ≤ κ beside it where
+    the report has it (reports written before that field show the return alone)."""
+    data = row.get("data_return_within_kappa") or {}
+    ref = data.get("mean")
+    return f"{row['return'][0]:.0f}" + (f" ({ref:.0f})" if ref is not None else "")
 
 
 def provenance(folder: str | Path) -> str:
