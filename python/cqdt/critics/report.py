@@ -94,11 +94,9 @@ def data_returns_within(
     """Per κ: the episode returns of the data's trajectories that cost at most κ (how many,
     their mean and the best), the bar a policy worth relabeling toward should approach.
     A CPQ policy that stands still can meet the cost targets with a return far below it."""
-    from cqdt.data.trajectories import Trajectories
+    from cqdt.data.trajectories import trajectory_returns
 
-    offsets = Trajectories.of(dataset).offsets
-    rewards = np.add.reduceat(dataset["rewards"].astype(np.float64), offsets[:-1])
-    costs = np.add.reduceat(dataset["costs"].astype(np.float64), offsets[:-1])
+    rewards, costs = trajectory_returns(dataset)
     rows = []
     for kappa in kappas:
         safe = rewards[costs <= kappa]
