@@ -109,6 +109,12 @@ def cpq_config(name: str, options: Sequence[str] = ()) -> Any:
     return CPQConfig.preset(name).with_options(options)
 
 
+def run_cpq_config(cfg: TrainConfig) -> Any:
+    """The CPQ config a run's critics train with: its `cpq_preset` with its `cpq_options`
+    over it (the one place that knows which run fields make it)."""
+    return cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options)
+
+
 def critic_kappas(cfg: TrainConfig, task: TaskSpec) -> tuple[float, ...]:
     """The cost limits of a run's critic bank: `relabel.kappas`, else the task's Table 4 list."""
     return tuple(cfg.relabel.kappas) or task.cpq_kappas
@@ -142,7 +148,7 @@ def train_critics(
         train_cpq(
             dataset,
             critic_kappas(cfg, task),
-            cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options),
+            run_cpq_config(cfg),
             run_dir,
             episode_len=task.episode_len,
             seed=seed,

@@ -225,9 +225,9 @@ def final_step(cfg: TrainConfig) -> int:
     """The update count a finished run of `cfg` records in eval.json (CPQ: its preset's
     VAE and CPQ steps; everything else: update_steps)."""
     if cfg.algo == "cpq":
-        from cqdt.pipeline import cpq_config
+        from cqdt.pipeline import run_cpq_config
 
-        cpq = cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options)
+        cpq = run_cpq_config(cfg)
         return int(cpq.vae_steps + cpq.update_steps)
     return cfg.optim.update_steps
 

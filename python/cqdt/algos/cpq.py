@@ -31,12 +31,12 @@ def train_cpq_policies(
 ) -> tuple[list[Policy], int]:
     """Train (or resume) CPQ for `kappas`; its deterministic policy per κ and its step."""
     from cqdt.critics import CriticBank, train_cpq
-    from cqdt.pipeline import cpq_config
+    from cqdt.pipeline import run_cpq_config
 
     run = train_cpq(
         dataset,
         kappas,
-        cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options),
+        run_cpq_config(cfg),
         out / "cpq",
         episode_len=task.episode_len,
         seed=cfg.seed,

@@ -34,10 +34,10 @@ from cqdt.pipeline import (
     BASELINE_CRITIC_FIELDS,
     RELABEL_MODE,
     baseline_critics_config,
-    cpq_config,
     critic_algorithm,
     critic_kappas,
     load_dataset,
+    run_cpq_config,
 )
 from cqdt.presets import TrainConfig
 from cqdt.sweep.spec import SweepSpec
@@ -94,7 +94,7 @@ def critics_key(cfg: TrainConfig, data_hash: str, seed: int) -> str:
     payload = {
         "data": data_hash,
         "kappas": list(critic_kappas(cfg, task)),
-        "cpq": to_dict(cpq_config(cfg.relabel.cpq_preset, cfg.relabel.cpq_options)),
+        "cpq": to_dict(run_cpq_config(cfg)),
         "critics": critic_algorithm(cfg),
         "episode_len": task.episode_len,
         "seed": seed,

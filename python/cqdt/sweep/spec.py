@@ -295,7 +295,7 @@ def parse_spec(data: dict[str, Any], name: str) -> SweepSpec:
 
 def _check_runs(spec: SweepSpec) -> None:
     """Every run's TrainConfig must pass `train.validate` before the first one starts."""
-    from cqdt.pipeline import cpq_config
+    from cqdt.pipeline import run_cpq_config
     from cqdt.train import evaluation_targets, validate
 
     seen: set[str] = set()
@@ -317,7 +317,7 @@ def _check_runs(spec: SweepSpec) -> None:
                 )
             if RELABEL_MODE.get(run.algo, "none") != "none":
                 try:
-                    cpq_config(run.config.relabel.cpq_preset, run.config.relabel.cpq_options)
+                    run_cpq_config(run.config)
                 except ConfigError as err:
                     raise ConfigError(f"TrainConfig.cpq_preset / cpq_options: {err}") from None
         except ConfigError as err:
