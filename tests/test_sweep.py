@@ -245,6 +245,31 @@ def test_grid_axes_expand_into_named_runs_with_labels() -> None:
     )
 
 
+def test_cpq_options_as_a_grid_axis_gives_each_critic_variant_its_own_bank(
+    tmp_path: Path,
+) -> None:
+    import tomllib
+
+    from cqdt.sweep.plan import make_plan
+
+    data = tomllib.loads(SPEC)
+    data["grid"]["algos"] = ["cqdt"]
+    data["grid"]["overrides"] = {"cpq_options": [[], ["penalty=osrl", "actor_unsafe=cost"]]}
+    spec = parse_spec(data, "x")
+    ids = sorted(r.run_id for r in spec.runs())
+    assert ids == [
+        f"Toy-original-cqdt-cpq_options={v}-s{s}"
+        for v in ("none", "penalty_osrl_actor_unsafe_cost")
+        for s in (0, 1)
+    ]
+    plan = make_plan(spec, tmp_path)
+    assert len(plan.critics) == 2  # one bank per variant, shared by the seeds
+    banks = {j["id"]: j["config"]["critics_dir"] for j in plan.runs}
+    assert len(set(banks.values())) == 2
+    osrl = [j for j in plan.runs if "penalty_osrl" in j["id"]]
+    assert all(j["config"]["cpq_options"] == ("penalty=osrl", "actor_unsafe=cost") for j in osrl)
+
+
 def _eval_json(
     folder: Path, labels: dict[str, str], rows: list[tuple[float, float]], kind: str
 ) -> None:

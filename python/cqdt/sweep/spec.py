@@ -140,8 +140,10 @@ class SweepSpec:
 
 
 def _slug(value: Any) -> str:
+    """A run id's word for an axis value; an empty list (e.g. `cpq_options = []`, the
+    preset's own critics) reads `none`, as the CLI spells an empty tuple."""
     if isinstance(value, list | tuple):
-        return "_".join(_slug(v) for v in value)
+        return "_".join(_slug(v) for v in value) if value else "none"
     text = f"{value:g}" if isinstance(value, float) else str(value)
     return "".join(c if c.isalnum() or c in ".+-" else "_" for c in text)
 
