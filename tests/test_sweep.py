@@ -264,8 +264,7 @@ def test_cpq_options_as_a_grid_axis_gives_each_critic_variant_its_own_bank(
     ]
     plan = make_plan(spec, tmp_path)
     assert len(plan.critics) == 2  # one bank per variant, shared by the seeds
-    banks = {j["id"]: j["config"]["critics_dir"] for j in plan.runs}
-    assert len(set(banks.values())) == 2
+    assert len({j["config"]["critics_dir"] for j in plan.runs}) == 2
     osrl = [j for j in plan.runs if "penalty_osrl" in j["id"]]
     assert all(j["config"]["cpq_options"] == ("penalty=osrl", "actor_unsafe=cost") for j in osrl)
 
