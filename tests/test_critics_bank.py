@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -124,6 +125,19 @@ def test_presets_and_config_validation() -> None:
     quick = CPQConfig.preset("quickstart")
     assert quick.update_steps == 1500 and quick.actor_hidden == small.actor_hidden
     assert quick.tau == small.tau == 0.01
+    # the cpu preset's critics: cpu-small's budget with exactly its four named deviations
+    cpu = CPQConfig.preset("cpu")
+    changed = {
+        f.name: getattr(cpu, f.name)
+        for f in dataclasses.fields(CPQConfig)
+        if getattr(cpu, f.name) != getattr(small, f.name)
+    }
+    assert changed == {
+        "penalty": "osrl",
+        "actor_unsafe": "cost",
+        "cost_ensemble": "max",
+        "cost_head": "softplus",
+    }
     with pytest.raises(ConfigError, match="gamma"):
         tiny_config(gamma=1.0).validate()
 

@@ -158,8 +158,8 @@ def test_cpq_options_reach_the_critic_bank_a_run_trains(
     )
     cfg = from_namespace(TrainConfig, args, base=preset("cpu"))
     assert cfg.relabel.cpq_options == ("penalty=osrl", "update_steps=7")
-    want = CPQConfig.preset("quickstart").with_options(["penalty=osrl", "update_steps=7"])
-    assert cfg.relabel.cpq_preset == "quickstart" and want.update_steps == 7
+    want = CPQConfig.preset("cpu").with_options(["penalty=osrl", "update_steps=7"])
+    assert cfg.relabel.cpq_preset == "cpu" and want.update_steps == 7
     assert final_step(cfg.replace(algo="cpq")) == want.vae_steps + 7
     seen = []
     monkeypatch.setattr(

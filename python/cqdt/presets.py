@@ -165,7 +165,9 @@ PRESETS: dict[str, dict[str, object]] = {
     # evaluations at a constant lr). Cost rises with kappa on 5 of 5 seeds of each file,
     # mean 0.51 kappa (DroneRun) and 0.80 kappa (CarCircle); DroneRun seed 3 is flat from
     # kappa 10 to 20, and 1 of 10 DroneRun seeds flips to the dear mode at kappa 10. The
-    # first cpu preset (batch 128, uniform weights) failed DroneRun (issue 14).
+    # first cpu preset (batch 128, uniform weights) failed DroneRun (issue 14). Its critics
+    # are the `cpu` CPQ preset (20k updates, about 12 min on one core for 3 kappas on
+    # CarCircle); the results published before 2026-12-24 used `quickstart`'s 1500.
     "cpu": {
         "base": "cpu-small",
         "seq_len": 2,
@@ -178,6 +180,7 @@ PRESETS: dict[str, dict[str, object]] = {
         "lr": 3e-4,
         "lr_schedule": "cosine",
         "sample_weights": "cost_balanced_capped",
+        "cpq_preset": "cpu",
         "eval_every": 2000,
         "checkpoint_every": 1000,
         "log_every": 100,

@@ -274,6 +274,20 @@ CPQ_PRESETS: dict[str, dict[str, Any]] = {
         "checkpoint_every": 1000,
         "log_every": 500,
     },
+    # The `cpu` TrainConfig preset's relabeling critics (and its CPQ baseline): cpu-small's
+    # 20k updates with four named deviations, each measured on full-size CarCircle
+    # (docs/RESULTS.md, "Critics that relabel on CarCircle"): OSRL's plain-TD cost critic,
+    # cost descent where the actor's gate is shut (CRPO), the pessimistic ensemble maximum
+    # for Q_c and a softplus head (Q_c >= 0). Its policies beat the data's safe returns at
+    # cost 0, Q_c(s_0, a_0) rises with kappa on every trajectory, and Algorithm 2 relabels
+    # 29% of the trajectories, where the faithful CPQ at this budget relabels none.
+    "cpu": {
+        "base": "cpu-small",
+        "penalty": "osrl",
+        "actor_unsafe": "cost",
+        "cost_ensemble": "max",
+        "cost_head": "softplus",
+    },
     # A few hundred updates: exercises the pipeline, learns little (tests, fault injection).
     "smoke": {
         "base": "cpu-small",
