@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -105,7 +106,7 @@ def test_cpu_preset_is_the_measured_recipe() -> None:
     """The `cpu` preset is cpu-small's model and critics with the recipe of issue 14's
     measurements: a 2-step context, O(1) tokens, capped-balanced trajectory weights, a
     cosine decay over 12k updates of 256 windows (docs/RESULTS.md, "The cpu preset" and the
-    batch-256 section)."""
+    batch-256 section), and critics that relabel on CarCircle ("Critics that relabel")."""
     cpu, small = preset("cpu"), preset("cpu-small")
     assert cpu.preset == "cpu"
     assert (cpu.model.embedding_dim, cpu.model.num_layers, cpu.model.num_heads) == (64, 1, 4)
@@ -113,7 +114,9 @@ def test_cpu_preset_is_the_measured_recipe() -> None:
     assert not cpu.model.cost_transform
     assert (cpu.optim.batch_size, cpu.optim.update_steps, cpu.optim.lr) == (256, 12_000, 3e-4)
     assert (cpu.optim.lr_schedule, cpu.optim.sample_weights) == ("cosine", "cost_balanced_capped")
-    assert cpu.relabel == small.relabel and cpu.baselines == small.baselines
+    # its critics: the cpu CPQ preset (cpu-small's 20k updates and four named deviations)
+    assert cpu.relabel == dataclasses.replace(small.relabel, cpq_preset="cpu")
+    assert cpu.baselines == small.baselines
     assert cpu.eval.eval_every == 2000 and cpu.eval.eval_episodes == small.eval.eval_episodes
     # the whole budget's lr schedule: warmup to 3e-4, then down to 3e-5 at the last update
     factor = lr_factor(cpu)
