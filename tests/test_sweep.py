@@ -446,9 +446,9 @@ def test_a_baseline_critic_banks_key_depends_only_on_what_its_run_reads(
     assert critics_key(cpq.replace(batch_size=64), "h", 0) == critics_key(cpq, "h", 0)
     # a critic variant named by cpq_options is its own bank; an option equal to the
     # preset's value is the preset's bank
-    osrl = cpq.replace(cpq_options=("penalty=osrl",))
-    assert critics_key(osrl, "h", 0) != critics_key(cpq, "h", 0)
-    assert critics_key(cpq.replace(cpq_options=("penalty=paper",)), "h", 0) == critics_key(
+    paper = cpq.replace(cpq_options=("penalty=paper",))  # the cpu CPQ preset's is osrl
+    assert critics_key(paper, "h", 0) != critics_key(cpq, "h", 0)
+    assert critics_key(cpq.replace(cpq_options=("penalty=osrl",)), "h", 0) == critics_key(
         cpq, "h", 0
     )
 
