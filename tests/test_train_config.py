@@ -150,16 +150,17 @@ def test_cpq_options_reach_the_critic_bank_a_run_trains(
             "--preset",
             "cpu",
             "--cpq-options",
-            "penalty=osrl",
+            "penalty=paper",  # not the cpu CPQ preset's own value (osrl)
             "update_steps=7",
             "--out",
             str(tmp_path / "run"),
         ]
     )
     cfg = from_namespace(TrainConfig, args, base=preset("cpu"))
-    assert cfg.relabel.cpq_options == ("penalty=osrl", "update_steps=7")
-    want = CPQConfig.preset("cpu").with_options(["penalty=osrl", "update_steps=7"])
+    assert cfg.relabel.cpq_options == ("penalty=paper", "update_steps=7")
+    want = CPQConfig.preset("cpu").with_options(["penalty=paper", "update_steps=7"])
     assert cfg.relabel.cpq_preset == "cpu" and want.update_steps == 7
+    assert want.penalty != CPQConfig.preset("cpu").penalty
     assert final_step(cfg.replace(algo="cpq")) == want.vae_steps + 7
     seen = []
     monkeypatch.setattr(
