@@ -10,6 +10,12 @@ that mass lies on trajectories whose true episode cost is > κ. A label <= κ is
 policy is conditioned on when it is asked for κ; mass there on dearer trajectories teaches
 it that dear behaviour fits a cheap limit.
 
+It also reports the mass next to the evaluation's own query (RTG label within `--margin` of
+the run's target return, CTG label <= κ) and from how many distinct raw trajectories that
+mass comes: the paper's Algorithm 4 copies only the frontier's argmax trajectories, so on
+CarCircle the whole neighbourhood of Table 1's query (500, κ) is one trajectory's actions,
+where OSRL's augmentation spreads it over ten or more.
+
 Usage: python benchmarks/label_mass.py --task DroneRun --dataset data/DroneRun.hdf5 \
            --critics runs/t1-dr-cpu/critics/DroneRun-original-4e75185680046768 --out mass.json
 """
@@ -24,13 +30,17 @@ from typing import Any
 
 import numpy as np
 
+from cqdt.data.tasks import get_task
+from cqdt.evaluate import default_target_return
 from cqdt.pipeline import prepare
 from cqdt.presets import preset
+from cqdt.relabeled import KIND_AUGMENTED
 from cqdt.sampler import trajectory_weights
 
 RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cdt": ("cdt", {}),
     "cqdt": ("cqdt", {}),
+    "cdt, Algorithm 4": ("cdt", {"pf_method": "paper"}),
     "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
     "cqdt, no augmentation": ("cqdt", {"pf": False}),
     "cqdt, weights on true cost": ("cqdt", {"weights_basis": "true"}),
@@ -57,6 +67,25 @@ def label_mass(
     }
 
 
+def near_query_mass(
+    label_r0: np.ndarray,
+    label_c0: np.ndarray,
+    source: np.ndarray,
+    weights: np.ndarray,
+    kappa: float,
+    target_return: float,
+    margin: float,
+) -> dict[str, float]:
+    """Mass whose labels at t = 0 sit next to the evaluation's query (RTG >= target - margin,
+    CTG <= κ), and how many distinct raw trajectories (`source`) carry it."""
+    w = weights / weights.sum()
+    near = (label_c0 <= kappa) & (label_r0 >= target_return - margin)
+    return {
+        "near_query_mass": float(w[near].sum()),
+        "near_query_sources": int(np.unique(source[near]).size),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True)
@@ -65,6 +94,9 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--kappas", type=float, nargs="+", default=[10.0, 20.0, 40.0])
+    parser.add_argument(
+        "--margin", type=float, default=50.0, help="RTG distance below the target return"
+    )
     parser.add_argument("--out", required=True, help="JSON file")
     args = parser.parse_args()
     report: dict[str, Any] = {"task": args.task, "preset": args.preset, "recipes": {}}
@@ -88,13 +120,26 @@ def main() -> None:
                 if scheme == "none"
                 else trajectory_weights(table, scheme, basis=cfg.optim.weights_basis)
             )
-            label_c0 = table.initial_costs()
-            rows = {f"{k:g}": label_mass(label_c0, true_cost, w, k) for k in args.kappas}
+            label_c0, label_r0 = table.initial_costs(), table.initial_returns()
+            fixed = cfg.eval.target_return
+            target = default_target_return(get_task(args.task)) if fixed is None else fixed
+            rows = {
+                f"{k:g}": {
+                    **label_mass(label_c0, true_cost, w, k),
+                    **near_query_mass(label_r0, label_c0, table.source, w, k, target, args.margin),
+                }
+                for k in args.kappas
+            }
+            augmented = table.kind == KIND_AUGMENTED
             negative = float(w[label_c0 < 0].sum() / w.sum())  # bins the data never had
             report["recipes"][name] = {
                 "trajectories": table.n_traj,
                 "weights": scheme,
                 "negative_label_mass": negative,
+                "target_return": target,
+                "augmented": int(augmented.sum()),
+                "augmented_sources": int(np.unique(table.source[augmented]).size),
+                "augmented_mass": float(w[augmented].sum() / w.sum()),
                 **rows,
             }
             print(name, f"negative labels {negative:.3f}", json.dumps(rows), flush=True)

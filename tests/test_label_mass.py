@@ -1,0 +1,63 @@
+"""benchmarks/label_mass.py's two measures against hand-worked answers: they are the
+evidence docs/RESULTS.md cites for where CQDT's and Algorithm 4's cost comes from."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+
+def _load() -> ModuleType:
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "label_mass.py"
+    spec = importlib.util.spec_from_file_location("label_mass", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+LM = _load()
+
+# Five output trajectories: labels at t = 0, what their actions really cost, their raw
+# trajectory, and sampling weights (not normalized, to check the normalization).
+R0 = np.array([500.0, 460.0, 300.0, 480.0, 455.0])
+C0 = np.array([5.0, 10.0, 8.0, 30.0, 9.0])
+TRUE = np.array([5.0, 40.0, 8.0, 30.0, 0.0])
+SOURCE = np.array([7, 7, 3, 1, 2])
+W = np.array([2.0, 1.0, 1.0, 4.0, 0.0])
+
+
+def test_label_mass_by_hand() -> None:
+    got = LM.label_mass(C0, TRUE, W, 10.0)
+    # labels <= 10: trajectories 0, 1, 2, 4 with weights 2, 1, 1, 0 of 8 in all
+    assert got["mass"] == pytest.approx(4 / 8)
+    # of them only trajectory 1 really costs more than 10
+    assert got["dear_share_of_mass"] == pytest.approx(1 / 4)
+    assert got["mean_true_cost"] == pytest.approx((2 * 5 + 40 + 8) / 4)
+    assert (got["trajectories"], got["dear_trajectories"]) == (4, 1)
+
+
+def test_near_query_mass_counts_raw_trajectories_not_copies() -> None:
+    got = LM.near_query_mass(R0, C0, SOURCE, W, 10.0, 500.0, 50.0)
+    # RTG >= 450 and CTG <= 10: trajectories 0, 1 (both copies of raw 7) and 4 (weight 0)
+    assert got["near_query_mass"] == pytest.approx(3 / 8)
+    assert got["near_query_sources"] == 2
+    none = LM.near_query_mass(R0, C0, SOURCE, W, 4.0, 500.0, 50.0)
+    assert none == {"near_query_mass": 0.0, "near_query_sources": 0}
+
+
+def test_near_query_mass_matches_a_loop_on_random_tables() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n = int(rng.integers(1, 40))
+        r0, c0 = rng.uniform(0, 600, n), rng.uniform(0, 100, n)
+        source, w = rng.integers(0, 10, n), rng.uniform(0, 1, n) + 1e-3
+        kappa, target, margin = rng.uniform(0, 100), rng.uniform(0, 600), rng.uniform(0, 100)
+        got = LM.near_query_mass(r0, c0, source, w, kappa, target, margin)
+        picked = [i for i in range(n) if c0[i] <= kappa and r0[i] >= target - margin]
+        assert got["near_query_mass"] == pytest.approx(sum(w[i] for i in picked) / w.sum())
+        assert got["near_query_sources"] == len({int(source[i]) for i in picked})
