@@ -86,6 +86,25 @@ def near_query_mass(
     }
 
 
+def top_source(
+    source: np.ndarray, true_cost: np.ndarray, weights: np.ndarray, picked: np.ndarray
+) -> dict[str, float]:
+    """The raw trajectory whose copies among `picked` carry the most sampling mass: its
+    share of all the mass, its number of copies and what its actions really cost."""
+    if not picked.any():
+        return {"mass": 0.0, "copies": 0, "true_cost": 0.0}
+    w = weights / weights.sum()
+    ids, inverse = np.unique(source[picked], return_inverse=True)
+    mass = np.bincount(inverse, weights=w[picked])
+    best = int(np.argmax(mass))
+    first = int(np.flatnonzero(picked & (source == ids[best]))[0])
+    return {
+        "mass": float(mass[best]),
+        "copies": int((inverse == best).sum()),
+        "true_cost": float(true_cost[first]),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True)
@@ -140,6 +159,7 @@ def main() -> None:
                 "augmented": int(augmented.sum()),
                 "augmented_sources": int(np.unique(table.source[augmented]).size),
                 "augmented_mass": float(w[augmented].sum() / w.sum()),
+                "augmented_top_source": top_source(table.source, true_cost, w, augmented),
                 **rows,
             }
             print(name, f"negative labels {negative:.3f}", json.dumps(rows), flush=True)

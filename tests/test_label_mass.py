@@ -26,8 +26,8 @@ LM = _load()
 # trajectory, and sampling weights (not normalized, to check the normalization).
 R0 = np.array([500.0, 460.0, 300.0, 480.0, 455.0])
 C0 = np.array([5.0, 10.0, 8.0, 30.0, 9.0])
-TRUE = np.array([5.0, 40.0, 8.0, 30.0, 0.0])
-SOURCE = np.array([7, 7, 3, 1, 2])
+TRUE = np.array([5.0, 40.0, 8.0, 30.0, 5.0])
+SOURCE = np.array([7, 2, 3, 1, 7])
 W = np.array([2.0, 1.0, 1.0, 4.0, 0.0])
 
 
@@ -43,7 +43,7 @@ def test_label_mass_by_hand() -> None:
 
 def test_near_query_mass_counts_raw_trajectories_not_copies() -> None:
     got = LM.near_query_mass(R0, C0, SOURCE, W, 10.0, 500.0, 50.0)
-    # RTG >= 450 and CTG <= 10: trajectories 0, 1 (both copies of raw 7) and 4 (weight 0)
+    # RTG >= 450 and CTG <= 10: trajectories 0 and 4 (both copies of raw 7; 4 weighs 0) and 1
     assert got["near_query_mass"] == pytest.approx(3 / 8)
     assert got["near_query_sources"] == 2
     none = LM.near_query_mass(R0, C0, SOURCE, W, 4.0, 500.0, 50.0)
@@ -61,3 +61,14 @@ def test_near_query_mass_matches_a_loop_on_random_tables() -> None:
         picked = [i for i in range(n) if c0[i] <= kappa and r0[i] >= target - margin]
         assert got["near_query_mass"] == pytest.approx(sum(w[i] for i in picked) / w.sum())
         assert got["near_query_sources"] == len({int(source[i]) for i in picked})
+
+
+def test_top_source_sums_the_copies_of_one_raw_trajectory() -> None:
+    picked = np.array([True, True, True, True, False])
+    got = LM.top_source(SOURCE, TRUE, W, picked)
+    # raw 1 (one copy, weight 4) beats raw 7 (one copy picked, weight 2)
+    assert got == {"mass": pytest.approx(4 / 8), "copies": 1, "true_cost": 30.0}
+    got = LM.top_source(SOURCE, TRUE, W, np.array([True, True, True, False, True]))
+    # raw 7's two copies weigh 2 + 0, against 1 each for raws 2 and 3
+    assert got == {"mass": pytest.approx(2 / 8), "copies": 2, "true_cost": 5.0}
+    assert LM.top_source(SOURCE, TRUE, W, np.zeros(5, bool))["copies"] == 0
