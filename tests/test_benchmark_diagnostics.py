@@ -1,5 +1,6 @@
-"""benchmarks/label_mass.py's two measures against hand-worked answers: they are the
-evidence docs/RESULTS.md cites for where CQDT's and Algorithm 4's cost comes from."""
+"""The diagnostic measures of benchmarks/label_mass.py and benchmarks/cost_timing.py against
+hand-worked answers: they are the evidence docs/RESULTS.md cites for where CQDT's cost comes
+from and why its κ selection under-reads DroneRun's costs."""
 
 from __future__ import annotations
 
@@ -11,16 +12,17 @@ import numpy as np
 import pytest
 
 
-def _load() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "label_mass.py"
-    spec = importlib.util.spec_from_file_location("label_mass", path)
+def _load(name: str) -> ModuleType:
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
 
 
-LM = _load()
+LM = _load("label_mass")
+CT = _load("cost_timing")
 
 # Five output trajectories: labels at t = 0, what their actions really cost, their raw
 # trajectory, and sampling weights (not normalized, to check the normalization).
@@ -72,3 +74,38 @@ def test_top_source_sums_the_copies_of_one_raw_trajectory() -> None:
     # raw 7's two copies weigh 2 + 0, against 1 each for raws 2 and 3
     assert got == {"mass": pytest.approx(2 / 8), "copies": 2, "true_cost": 5.0}
     assert LM.top_source(SOURCE, TRUE, W, np.zeros(5, bool))["copies"] == 0
+
+
+def test_perfect_critic_ratio_by_hand() -> None:
+    gamma = 0.9
+    # three trajectories of 4, 2 and 3 steps: an even cost, one cost at the end, no cost
+    costs = np.array([1.0, 1.0, 1.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    ends = np.array([4, 6, 9])
+    terminal = np.array([True, True, False])
+    got = CT.perfect_critic_ratio(costs, ends, terminal, gamma, False)
+    # even costs: the horizon units are exact
+    assert got[0] == pytest.approx(1.0)
+    # a cost of 2 at step 1 of 2: discounted 2·0.9, weight 1 + 0.9, n = 2
+    assert got[1] == pytest.approx(2 * 0.9 * 2 / 1.9 / 2)
+    assert got.shape == (2,)  # the cost-free trajectory has no ratio
+    # bootstrapping a timeout changes only timed-out trajectories (here none has cost)
+    assert np.allclose(CT.perfect_critic_ratio(costs, ends, terminal, gamma, True), got)
+
+
+def test_perfect_critic_ratio_matches_a_loop() -> None:
+    rng = np.random.default_rng(1)
+    lengths = rng.integers(1, 30, 12)
+    ends = np.cumsum(lengths)
+    costs = rng.integers(0, 2, int(ends[-1])).astype(float)
+    terminal = rng.integers(0, 2, 12).astype(bool)
+    for bootstrap in (False, True):
+        got = CT.perfect_critic_ratio(costs, ends, terminal, 0.97, bootstrap)
+        want = []
+        for start, end, term in zip(np.r_[0, ends[:-1]], ends, terminal, strict=True):
+            c = costs[start:end]
+            if c.sum() == 0:
+                continue
+            n = end - start
+            weight = 1 / (1 - 0.97) if bootstrap and not term else (1 - 0.97**n) / (1 - 0.97)
+            want.append(sum(x * 0.97**k for k, x in enumerate(c)) * n / weight / c.sum())
+        assert got == pytest.approx(np.array(want))
