@@ -1,20 +1,24 @@
 """Where a training table's sampling mass sits by cost label, against what its trajectories
 really cost: the diagnosis of CQDT's unsafety at low κ.
 
-For each recipe (CDT; CQDT; CQDT with OSRL's augmentation; CQDT without augmentation; CQDT
-with its weights on true costs, `--weights-basis true`; CQDT with each `--ctg-floor`) it
-builds the exact table a `cqdt train` run would train on (`cqdt.pipeline.prepare`, with
-a finished critic bank), weighs its trajectories with the run's `sample_weights`, and
-reports, for each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of
-that mass lies on trajectories whose true episode cost is > κ. A label <= κ is what the
-policy is conditioned on when it is asked for κ; mass there on dearer trajectories teaches
-it that dear behaviour fits a cheap limit.
+For each recipe (CDT; CDT with Algorithm 4; CQDT; CQDT with OSRL's augmentation; CQDT
+without augmentation; CQDT with the separate relabel; CQDT with its weights on true costs,
+`--weights-basis true`; CQDT with each `--ctg-floor`) it builds the exact table a `cqdt
+train` run would train on (`cqdt.pipeline.prepare`, with a finished critic bank), weighs
+its trajectories with the run's `sample_weights`, and reports, for each κ, the share of
+sampling mass whose CTG label at t = 0 is <= κ, and how much of that mass lies on
+trajectories whose true episode cost is > κ. A label <= κ is what the policy is
+conditioned on when it is asked for κ; mass there on dearer trajectories teaches it that
+dear behaviour fits a cheap limit.
 
 It also reports the mass next to the evaluation's own query (RTG label within `--margin` of
 the run's target return, CTG label <= κ) and from how many distinct raw trajectories that
 mass comes: the paper's Algorithm 4 copies only the frontier's argmax trajectories, so on
 CarCircle the whole neighbourhood of Table 1's query (500, κ) is one trajectory's actions,
-where OSRL's augmentation spreads it over ten or more.
+where OSRL's augmentation spreads it over ten or more. For the augmented trajectories it
+gives how many raw trajectories they copy, the one whose copies carry the most mass, and
+how many copies carry relabeled labels (Algorithm 4 builds its frontier on the labels, so
+it can copy a relabeled trajectory's optimism many times over).
 
 Usage: python benchmarks/label_mass.py --task DroneRun --dataset data/DroneRun.hdf5 \
            --critics runs/t1-dr-cpu/critics/DroneRun-original-4e75185680046768 --out mass.json
@@ -34,7 +38,7 @@ from cqdt.data.tasks import get_task
 from cqdt.evaluate import default_target_return
 from cqdt.pipeline import prepare
 from cqdt.presets import preset
-from cqdt.relabeled import KIND_AUGMENTED
+from cqdt.relabeled import KIND_AUGMENTED, RelabeledDataset
 from cqdt.sampler import trajectory_weights
 
 RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
@@ -43,6 +47,7 @@ RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cdt, Algorithm 4": ("cdt", {"pf_method": "paper"}),
     "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
     "cqdt, no augmentation": ("cqdt", {"pf": False}),
+    "cqdt, separate relabel": ("cqdt", {"separate": True}),
     "cqdt, weights on true cost": ("cqdt", {"weights_basis": "true"}),
     "cqdt, ctg_floor zero": ("cqdt", {"ctg_floor": "zero"}),
     "cqdt, ctg_floor own": ("cqdt", {"ctg_floor": "own"}),
@@ -105,6 +110,19 @@ def top_source(
     }
 
 
+def from_relabeled(
+    table: RelabeledDataset, weights: np.ndarray, picked: np.ndarray
+) -> dict[str, float]:
+    """How many of the `picked` trajectories carry relabeled labels (label set 1, which
+    starts after the data's own steps) and their share of all the sampling mass: Algorithm 4
+    builds its frontier on the labels, so it can copy a relabeled trajectory's optimism."""
+    relabeled = picked & (table.label_start >= table.offsets[-1])
+    return {
+        "copies": int(relabeled.sum()),
+        "mass": float(weights[relabeled].sum() / weights.sum()),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True)
@@ -160,6 +178,7 @@ def main() -> None:
                 "augmented_sources": int(np.unique(table.source[augmented]).size),
                 "augmented_mass": float(w[augmented].sum() / w.sum()),
                 "augmented_top_source": top_source(table.source, true_cost, w, augmented),
+                "augmented_from_relabeled": from_relabeled(table, w, augmented),
                 **rows,
             }
             print(name, f"negative labels {negative:.3f}", json.dumps(rows), flush=True)

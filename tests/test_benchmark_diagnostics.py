@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import importlib.util
 from pathlib import Path
-from types import ModuleType
+from types import ModuleType, SimpleNamespace
 
 import numpy as np
 import pytest
@@ -109,3 +109,13 @@ def test_perfect_critic_ratio_matches_a_loop() -> None:
             weight = 1 / (1 - 0.97) if bootstrap and not term else (1 - 0.97**n) / (1 - 0.97)
             want.append(sum(x * 0.97**k for k, x in enumerate(c)) * n / weight / c.sum())
         assert got == pytest.approx(np.array(want))
+
+
+def test_from_relabeled_reads_the_label_set_not_the_kind() -> None:
+    # two raw trajectories of 3 and 2 steps (5 steps in label set 0); copies 2 and 3 read
+    # label set 1, which starts at step 5
+    table = SimpleNamespace(offsets=np.array([0, 3, 5]), label_start=np.array([0, 3, 5, 8, 0]))
+    picked = np.array([False, True, True, True, True])
+    got = LM.from_relabeled(table, W, picked)
+    assert got == {"copies": 2, "mass": pytest.approx((1.0 + 4.0) / 8)}
+    assert LM.from_relabeled(table, W, np.zeros(5, bool)) == {"copies": 0, "mass": 0.0}
