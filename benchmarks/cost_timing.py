@@ -26,26 +26,19 @@ import numpy as np
 
 from cqdt.critics.units import horizon_factor
 from cqdt.data.dsrl import load_dsrl
+from cqdt.data.trajectories import Trajectories
 
 
 def perfect_critic_ratio(
-    costs: np.ndarray,
-    ends: np.ndarray,
-    terminal: np.ndarray,
-    gamma: float,
-    bootstrap_timeouts: bool,
+    costs: np.ndarray, index: Trajectories, gamma: float, bootstrap_timeouts: bool
 ) -> np.ndarray:
-    """Per trajectory with positive cost: the horizon-unit value of its exact discounted
-    cost from step 0, over its undiscounted cost. `ends` are exclusive end offsets of
-    back-to-back trajectories; `terminal[i]` says trajectory i ends in a true terminal."""
-    costs = np.asarray(costs, np.float64)
-    ends = np.asarray(ends, np.int64)
-    starts = np.r_[0, ends[:-1]]
-    lengths = ends - starts
-    step = np.arange(costs.size) - np.repeat(starts, lengths)
-    discounted = np.add.reduceat(costs * gamma**step, starts)
-    total = np.add.reduceat(costs, starts)
-    factor = horizon_factor(lengths, np.asarray(terminal, bool), gamma, bootstrap_timeouts)
+    """Per trajectory of `index` with positive cost: the horizon-unit value of its exact
+    discounted cost from step 0, over its undiscounted cost."""
+    costs = np.asarray(costs, np.float64)[: index.n_steps]
+    t, _, _ = index.positions()
+    discounted = index.sums(costs * gamma**t)
+    total = index.sums(costs)
+    factor = horizon_factor(index.lengths, index.ends_terminal, gamma, bootstrap_timeouts)
     keep = total > 0
     out: np.ndarray = discounted[keep] * factor[keep] / total[keep]
     return out
@@ -66,13 +59,10 @@ def main() -> None:
     report: dict[str, Any] = {}
     for path in args.datasets:
         data = load_dsrl(path)
-        done = np.asarray(data["terminals"], bool) | np.asarray(data["timeouts"], bool)
-        ends = np.flatnonzero(done) + 1
-        terminal = np.asarray(data["terminals"], bool)[ends - 1]
-        costs = np.asarray(data["costs"], np.float64)
-        entry: dict[str, Any] = {"trajectories": int(ends.size)}
+        index = Trajectories.of(data)
+        entry: dict[str, Any] = {"trajectories": index.n_traj}
         for gamma in args.gammas:
-            ratio = perfect_critic_ratio(costs, ends, terminal, gamma, args.bootstrap_timeouts)
+            ratio = perfect_critic_ratio(data["costs"], index, gamma, args.bootstrap_timeouts)
             key = f"gamma={gamma:g}, bootstrap_timeouts={args.bootstrap_timeouts}"
             entry[key] = describe(ratio)
             print(path, key, json.dumps(entry[key]), flush=True)

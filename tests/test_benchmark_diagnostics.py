@@ -11,6 +11,8 @@ from types import ModuleType, SimpleNamespace
 import numpy as np
 import pytest
 
+from cqdt.data.trajectories import Trajectories
+
 
 def _load(name: str) -> ModuleType:
     path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
@@ -76,20 +78,28 @@ def test_top_source_sums_the_copies_of_one_raw_trajectory() -> None:
     assert LM.top_source(SOURCE, TRUE, W, np.zeros(5, bool))["copies"] == 0
 
 
+def _index(ends: np.ndarray, terminal: np.ndarray) -> Trajectories:
+    """The trajectory index of back-to-back trajectories ending (exclusive) at `ends`, each
+    in a terminal or a timeout as `terminal` says."""
+    terminals, timeouts = np.zeros(int(ends[-1]), bool), np.zeros(int(ends[-1]), bool)
+    terminals[ends[terminal] - 1] = True
+    timeouts[ends[~terminal] - 1] = True
+    return Trajectories.from_flags(terminals, timeouts)
+
+
 def test_perfect_critic_ratio_by_hand() -> None:
     gamma = 0.9
     # three trajectories of 4, 2 and 3 steps: an even cost, one cost at the end, no cost
     costs = np.array([1.0, 1.0, 1.0, 1.0, 0.0, 2.0, 0.0, 0.0, 0.0])
-    ends = np.array([4, 6, 9])
-    terminal = np.array([True, True, False])
-    got = CT.perfect_critic_ratio(costs, ends, terminal, gamma, False)
+    index = _index(np.array([4, 6, 9]), np.array([True, True, False]))
+    got = CT.perfect_critic_ratio(costs, index, gamma, False)
     # even costs: the horizon units are exact
     assert got[0] == pytest.approx(1.0)
     # a cost of 2 at step 1 of 2: discounted 2·0.9, weight 1 + 0.9, n = 2
     assert got[1] == pytest.approx(2 * 0.9 * 2 / 1.9 / 2)
     assert got.shape == (2,)  # the cost-free trajectory has no ratio
     # bootstrapping a timeout changes only timed-out trajectories (here none has cost)
-    assert np.allclose(CT.perfect_critic_ratio(costs, ends, terminal, gamma, True), got)
+    assert np.allclose(CT.perfect_critic_ratio(costs, index, gamma, True), got)
 
 
 def test_perfect_critic_ratio_matches_a_loop() -> None:
@@ -99,7 +109,7 @@ def test_perfect_critic_ratio_matches_a_loop() -> None:
     costs = rng.integers(0, 2, int(ends[-1])).astype(float)
     terminal = rng.integers(0, 2, 12).astype(bool)
     for bootstrap in (False, True):
-        got = CT.perfect_critic_ratio(costs, ends, terminal, 0.97, bootstrap)
+        got = CT.perfect_critic_ratio(costs, _index(ends, terminal), 0.97, bootstrap)
         want = []
         for start, end, term in zip(np.r_[0, ends[:-1]], ends, terminal, strict=True):
             c = costs[start:end]
