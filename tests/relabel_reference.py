@@ -120,3 +120,18 @@ def random_dataset(rng, n_traj=20, max_len=30, obs_dim=3, act_dim=2, min_len=1):
         "terminals": term,
         "timeouts": tout,
     }
+
+
+def near_pick_ref(returns, costs, kappa, u, delta):
+    """The δ-band draw: candidates C ≤ κ, R ≥ PF(κ) − δ, sorted by (−R, index), the ⌊u·n⌋-th
+    (−1 when no trajectory has C ≤ κ)."""
+    pf = pf_ref(returns, costs, kappa)
+    if pf == -np.inf:
+        return -1
+    cand = [
+        i
+        for i, (r, c) in enumerate(zip(returns, costs, strict=True))
+        if c <= kappa and float(r) >= pf - delta
+    ]
+    cand.sort(key=lambda i: (-float(returns[i]), i))
+    return cand[min(int(u * len(cand)), len(cand) - 1)]

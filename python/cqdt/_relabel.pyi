@@ -14,12 +14,14 @@ _Bool = npt.NDArray[np.bool_]
 __all__ = [
     "WindowSampler",
     "__version__",
+    "augment_near",
     "augment_osrl",
     "augment_paper",
     "consistent_windows",
     "episode_offsets",
     "find_non_finite",
     "label_trajectories",
+    "near_frontier_pick",
     "pareto_frontier",
     "returns_to_go",
     "select_kappa",
@@ -43,6 +45,17 @@ def pareto_frontier(returns: _F32, cost_returns: _F32, kappas: _F64) -> tuple[_F
 def augment_paper(
     returns: _F32, cost_returns: _F32, n_samples: int, seed: int, num_threads: int = 0
 ) -> tuple[_I64, _F64, _F64]: ...
+def augment_near(
+    returns: _F32,
+    cost_returns: _F32,
+    n_samples: int,
+    delta: float,
+    seed: int,
+    num_threads: int = 0,
+) -> tuple[_I64, _F64, _F64]: ...
+def near_frontier_pick(
+    returns: _F32, cost_returns: _F32, kappas: _F64, u: _F64, delta: float
+) -> _I64: ...
 def augment_osrl(
     returns: _F32,
     cost_returns: _F32,

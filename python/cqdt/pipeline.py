@@ -11,9 +11,11 @@
 - `qdt-cpq`: the same relabel and DT with the CPQ bank's least constrained critic (largest
   κ) and its Q(s_t, a_t) in place of V: this project's first QDT, weaker than published
   because that critic's reward targets are gated by its cost critic.
-`pf_method` (`--pf-method paper|osrl`) overrides each algorithm's augmentation: the paper
-says CQDT "employs the same data enhancement strategy as CDT" (Appendix A.2) and then
-prints Algorithm 4, which is not what OSRL's CDT does, so both readings are offered.
+`pf_method` (`--pf-method paper|near|osrl`) overrides each algorithm's augmentation: the
+paper says CQDT "employs the same data enhancement strategy as CDT" (Appendix A.2) and then
+prints Algorithm 4, which is not what OSRL's CDT does, so both readings are offered; `near`
+(a deviation) is Algorithm 4 with its source drawn from a δ-band under the frontier, which
+stops the listing from piling its copies onto the frontier's few argmax trajectories.
 `pf=False` (`--no-pf`) turns the augmentation off for any of them. Everything is seeded
 from the run seed, so a resumed run rebuilds exactly the data it had.
 """
@@ -40,7 +42,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 Mode = Literal["joint", "separate", "reward_only", "none"]
-PFMethod = Literal["paper", "osrl", "none"]
+PFMethod = Literal["paper", "near", "osrl", "none"]
 RELABEL_MODE: dict[str, Mode] = {
     "cdt": "none",
     "cqdt": "joint",
@@ -226,10 +228,16 @@ def check_augment_percent(share: float, name: str) -> None:
 
 
 def pf_options(
-    task: TaskSpec | None, method: str, augment_percent: float | None = None
+    task: TaskSpec | None,
+    method: str,
+    augment_percent: float | None = None,
+    near_delta: float | None = None,
 ) -> dict[str, float] | None:
     """OSRL's per-task augmentation settings (Table/config values from the TaskSpec; OSRL's
-    defaults without a task), and its size where `augment_percent` is given (else 0.2)."""
+    defaults without a task), and its size where `augment_percent` is given (else 0.2);
+    for `near`, its δ-band share where `near_delta` is given (else the default 0.1)."""
+    if method == "near":
+        return None if near_delta is None else {"delta": near_delta}
     if method != "osrl":
         return None
     opts: dict[str, float] = {}
@@ -258,6 +266,7 @@ def relabel_for_task(
     keep_unchanged: bool = True,
     pf_samples: int | None = None,
     augment_percent: float | None = None,
+    near_delta: float | None = None,
     tail: Literal["error", "drop"] = "error",
 ) -> Any:
     """The one relabeling step of `cqdt train` and `cqdt relabel`: `relabel_dataset` with
@@ -273,7 +282,7 @@ def relabel_for_task(
         ctg_floor=ctg_floor,
         pf_method=method,
         pf_samples=pf_samples,
-        pf_options=pf_options(task, method, augment_percent),
+        pf_options=pf_options(task, method, augment_percent, near_delta),
         keep_unchanged=keep_unchanged,
         seed=seed,
         tail=tail,
@@ -340,6 +349,7 @@ def prepare(
         ctg_floor=rel.ctg_floor,
         keep_unchanged=rel.keep_unchanged,
         augment_percent=rel.augment_percent,
+        near_delta=rel.near_delta if method == "near" else None,
         seed=cfg.seed,
     )
     stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}

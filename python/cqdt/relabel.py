@@ -9,6 +9,7 @@ RTG/CTG shift): observations and actions are never copied.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, Literal
 
@@ -37,7 +38,8 @@ __all__ = [
 Mode = Literal["joint", "separate", "reward_only", "none"]
 CtgFloor = Literal["none", "zero", "own"]
 CTG_FLOORS: tuple[CtgFloor, ...] = ("none", "zero", "own")
-PFMethod = Literal["paper", "osrl", "none"]
+PFMethod = Literal["paper", "near", "osrl", "none"]
+PF_METHODS: tuple[PFMethod, ...] = ("paper", "near", "osrl", "none")
 
 #: OSRL's CDT augmentation defaults (osrl.md §1.8); per-task values live in TaskSpec.
 OSRL_PF_DEFAULTS: dict[str, float] = {
@@ -48,6 +50,10 @@ OSRL_PF_DEFAULTS: dict[str, float] = {
     "max_reward": 600.0,
     "min_reward": 1.0,
 }
+
+#: Algorithm 4 with τ* drawn from the δ-band under the frontier (`pf_method="near"`, a
+#: deviation): δ as a share of the return range of the trajectories it draws from.
+NEAR_PF_DEFAULTS: dict[str, float] = {"delta": 0.1}
 
 
 def episode_offsets(
@@ -203,8 +209,11 @@ def relabel_dataset(
     "reward_only" (QDT), "none" (plain CDT). `ctg_floor`: how low the cost critic may
     count in Algorithm 2 ("none" as published; "zero", "own": see `joint_relabel`).
     `pf_method`: "paper" (Algorithm 4 with
-    `pf_samples` draws, default 20% of the trajectories), "osrl" (OSRL's CDT augmentation,
-    `pf_options` as in `OSRL_PF_DEFAULTS`), or "none" (Ablation ②). `keep_unchanged=False`
+    `pf_samples` draws, default 20% of the trajectories), "near" (a deviation: Algorithm 4's
+    draws, with τ* uniform among the trajectories with C ≤ κ_i and R ≥ PF(κ_i) − δ instead
+    of the argmax; `pf_options` {"delta": share of the return range}, default
+    `NEAR_PF_DEFAULTS`), "osrl" (OSRL's CDT augmentation, `pf_options` as in
+    `OSRL_PF_DEFAULTS`), or "none" (Ablation ②). `keep_unchanged=False`
     skips relabeled copies no step of which changed. Seeded and thread-count independent.
     """
     nt = threads(num_threads)
@@ -219,8 +228,8 @@ def relabel_dataset(
             f"ctg_floor={ctg_floor!r} bounds the cost critic's labels: it needs mode 'joint' "
             f"or 'separate', not {mode!r}"
         )
-    if pf_method not in ("paper", "osrl", "none"):
-        raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}")
+    if pf_method not in PF_METHODS:
+        raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}; choose from {PF_METHODS}")
     if tail not in ("error", "drop"):
         raise InvalidDatasetError(f"tail: expected 'error' or 'drop', got {tail!r}")
     obs = matrix("observations", dataset["observations"], np.float32)
@@ -310,6 +319,18 @@ def relabel_dataset(
     )
 
 
+def _near_delta(options: Mapping[str, float] | None) -> float:
+    """The δ-band's share of the return range, checked: finite, in [0, 1]."""
+    opts = {**NEAR_PF_DEFAULTS, **(options or {})}
+    unknown = set(opts) - set(NEAR_PF_DEFAULTS)
+    if unknown:
+        raise InvalidDatasetError(f"pf_options: unknown keys {sorted(unknown)} for 'near'")
+    share = float(opts["delta"])
+    if not (math.isfinite(share) and 0.0 <= share <= 1.0):
+        raise InvalidDatasetError(f"pf_options['delta']: a share in [0, 1], got {share}")
+    return share
+
+
 def _rows(
     source: np.ndarray, label_start: np.ndarray, kind: int, kappa: np.ndarray
 ) -> dict[str, np.ndarray]:
@@ -338,15 +359,22 @@ def _augment(
     ret = np.ascontiguousarray(rtg_labels[table["label_start"]] + table["delta_rtg"])
     cost = np.ascontiguousarray(ctg_labels[table["label_start"]] + table["delta_ctg"])
     extra: dict[str, Any] = {}
-    if method == "paper":
-        if options:
-            raise InvalidDatasetError("pf_options: only used with pf_method='osrl'")
+    if method in ("paper", "near"):
         count = (
             round(0.2 * ret.shape[0]) if n_samples is None else integer("pf_samples", n_samples, 0)
         )
         if count < 0:
             raise InvalidDatasetError(f"pf_samples: must be >= 0, got {count}")
-        src, tr, tc = _relabel.augment_paper(ret, cost, count, int(seed) & (2**64 - 1), nt)
+        seed64 = int(seed) & (2**64 - 1)
+        if method == "paper":
+            if options:
+                raise InvalidDatasetError("pf_options: not used with pf_method='paper'")
+            src, tr, tc = _relabel.augment_paper(ret, cost, count, seed64, nt)
+        else:
+            share = _near_delta(options)
+            delta = share * (float(np.ptp(ret)) if ret.size else 0.0)
+            src, tr, tc = _relabel.augment_near(ret, cost, count, delta, seed64, nt)
+            extra = {"pf_near_delta": share, "pf_near_band": delta}
     else:
         if n_samples is not None:
             raise InvalidDatasetError(
@@ -376,5 +404,12 @@ def _augment(
     rows["delta_rtg"] = (rows["delta_rtg"] + (tr - ret[src])).astype(np.float32)
     rows["delta_ctg"] = (rows["delta_ctg"] + (tc - cost[src])).astype(np.float32)
     rows["kind"] = np.full(src.shape[0], KIND_AUGMENTED, np.int8)
-    rows["_stats"] = {"pf_samples": int(src.shape[0]), **extra}
+    copies = np.bincount(src) if src.shape[0] else np.zeros(1, np.int64)
+    rows["_stats"] = {
+        "pf_samples": int(src.shape[0]),
+        # How spread the copies are: distinct sources, and the largest share one row takes.
+        "pf_sources": int(np.count_nonzero(copies)),
+        "pf_top_share": float(copies.max() / max(src.shape[0], 1)),
+        **extra,
+    }
     return rows

@@ -78,6 +78,9 @@ def validate(cfg: TrainConfig) -> None:
         if not (math.isfinite(value) and value > 0):  # NaN fails both tests
             raise ConfigError(f"TrainConfig.{name} must be finite and > 0, got {value}")
     check_augment_percent(cfg.relabel.augment_percent, "TrainConfig.augment_percent")
+    near = cfg.relabel.near_delta
+    if not (math.isfinite(near) and 0 <= near <= 1):
+        raise ConfigError(f"TrainConfig.near_delta must be a share in [0, 1], got {near}")
     check_relabel_rule(cfg)
     ev = cfg.eval
     if ev.target_return is not None and not math.isfinite(ev.target_return):

@@ -18,9 +18,16 @@ class RelabelConfig:
     """What the DT trains on: the augmentation and the critics of the relabeling."""
 
     pf: bool = field(True, "Pareto-frontier augmentation; --no-pf is Ablation 2")
-    pf_method: Literal["auto", "paper", "osrl"] = field(
+    pf_method: Literal["auto", "paper", "near", "osrl"] = field(
         "auto",
-        "augmentation: paper = Algorithm 4, osrl = CDT's; auto: osrl for cdt, paper for cqdt",
+        "augmentation: paper = Algorithm 4, near = Algorithm 4 with its source drawn from the "
+        "near_delta band under the frontier (a deviation), osrl = CDT's; auto: osrl for cdt, "
+        "paper for cqdt",
+    )
+    near_delta: float = field(
+        0.1,
+        "pf_method near: the band's depth under PF(kappa), as a share of the return range "
+        "(0 = Algorithm 4's argmax)",
     )
     augment_percent: float = field(
         0.2,

@@ -12,6 +12,7 @@ use pyo3::prelude::*;
 use cqdt_common::error::Error;
 use cqdt_common::pool::install;
 use cqdt_relabel::episodes::{self, Tail};
+use cqdt_relabel::near_pf;
 use cqdt_relabel::osrl_pf::{self, OsrlOptions};
 use cqdt_relabel::pareto::{self, Augment};
 use cqdt_relabel::relabel::{self, CtgFloor, Mode, Rule};
@@ -203,6 +204,53 @@ fn augment_paper<'py>(
 }
 
 #[pyfunction]
+#[pyo3(signature = (returns, cost_returns, n_samples, delta, seed, num_threads=0))]
+fn augment_near<'py>(
+    py: Python<'py>,
+    returns: PyReadonlyArray1<'py, f32>,
+    cost_returns: PyReadonlyArray1<'py, f32>,
+    n_samples: usize,
+    delta: f64,
+    seed: u64,
+    num_threads: usize,
+) -> PyResult<AugArrays<'py>> {
+    let (r, c) = (
+        slice(&returns, "returns")?,
+        slice(&cost_returns, "cost_returns")?,
+    );
+    let aug = py
+        .detach(|| {
+            install(num_threads, || {
+                near_pf::augment_near(r, c, n_samples, delta, seed)
+            })
+        })
+        .map_err(|e| to_py(py, e))?;
+    Ok(aug_arrays(py, aug))
+}
+
+/// The δ-band draw alone, for the known-answer tests: −1 where κ is below every cost.
+#[pyfunction]
+fn near_frontier_pick<'py>(
+    py: Python<'py>,
+    returns: PyReadonlyArray1<'py, f32>,
+    cost_returns: PyReadonlyArray1<'py, f32>,
+    kappas: PyReadonlyArray1<'py, f64>,
+    u: PyReadonlyArray1<'py, f64>,
+    delta: f64,
+) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    let (r, c) = (
+        slice(&returns, "returns")?,
+        slice(&cost_returns, "cost_returns")?,
+    );
+    let (k, u) = (slice(&kappas, "kappas")?, slice(&u, "u")?);
+    let picks = py
+        .detach(|| near_pf::near_frontier_pick(r, c, k, u, delta))
+        .map_err(|e| to_py(py, e))?;
+    let out: Vec<i64> = picks.iter().map(|p| p.map_or(-1, |i| i as i64)).collect();
+    Ok(out.into_pyarray(py))
+}
+
+#[pyfunction]
 #[pyo3(signature = (returns, cost_returns, deg, max_rew_decrease, beta, augment_percent, max_reward, min_reward, seed))]
 fn augment_osrl<'py>(
     py: Python<'py>,
@@ -292,6 +340,8 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(label_trajectories, m)?)?;
     m.add_function(wrap_pyfunction!(pareto_frontier, m)?)?;
     m.add_function(wrap_pyfunction!(augment_paper, m)?)?;
+    m.add_function(wrap_pyfunction!(augment_near, m)?)?;
+    m.add_function(wrap_pyfunction!(near_frontier_pick, m)?)?;
     m.add_function(wrap_pyfunction!(augment_osrl, m)?)?;
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;
     m.add_function(wrap_pyfunction!(find_non_finite, m)?)?;

@@ -3,7 +3,8 @@
 //! * [`episodes`]: DSRL flags → trajectory offsets; undiscounted returns-to-go.
 //! * [`relabel`]: Algorithm 2 (joint RTG/CTG relabeling), Ablation 1, QDT, the optional
 //!   floor under the cost critic; κ selection.
-//! * [`pareto`]: PF(κ) queries and the paper's Algorithm 4; [`osrl_pf`]: OSRL's variant.
+//! * [`pareto`]: PF(κ) queries and the paper's Algorithm 4; [`near_pf`]: Algorithm 4 with
+//!   τ* drawn from the δ-band under the frontier (a deviation); [`osrl_pf`]: OSRL's variant.
 //! * [`windows`]: Algorithm 5 consistent K-windows; [`sampler`]: parallel batch gather.
 //!
 //! The trainer's fused kernels are another crate (`cqdt-kernels`); what both need (the
@@ -13,6 +14,7 @@
 pub mod alloc;
 pub mod episodes;
 pub mod label;
+pub mod near_pf;
 pub mod osrl_pf;
 pub mod pareto;
 pub mod relabel;

@@ -2,6 +2,7 @@
 
 use cqdt_relabel::episodes::{episode_offsets, returns_to_go, Tail};
 use cqdt_relabel::error::Error;
+use cqdt_relabel::near_pf::{augment_near, near_frontier_pick};
 use cqdt_relabel::osrl_pf::{pareto_set, polyfit, polyval};
 use cqdt_relabel::pareto::{augment_paper, pareto_frontier, Frontier};
 use cqdt_relabel::relabel::{relabel_all, select_kappa, CtgFloor, Mode, Rule};
@@ -350,4 +351,83 @@ fn osrl_augmentation_refuses_a_share_it_cannot_allocate() {
     let mut bad_beta = opts(0.2);
     bad_beta.beta = f64::INFINITY;
     assert!(augment_osrl(&returns, &costs, bad_beta, 7).is_err());
+}
+
+#[test]
+fn near_frontier_pick_known_answer() {
+    // Costs 0.5, 1, 2, 5, 5; returns 1, 3, 5, 7, 8. By return: [4, 3, 2, 1, 0].
+    let returns = [5.0, 3.0, 8.0, 7.0, 1.0];
+    let costs = [2.0, 1.0, 5.0, 5.0, 0.5];
+    let kappas = [0.1, 1.0, 2.5, 2.5, 2.5, 6.0, 6.0];
+    let u = [0.0, 0.9, 0.0, 0.5, 0.99, 0.0, 0.6];
+    // κ = 1: PF 3, band R ≥ 0 → {1 (3), 4 (1)}; u 0.9 → the second by return: 4.
+    // κ = 2.5: PF 5, band R ≥ 2 → {0, 1}; u 0, 0.5, 0.99 → 0, 1, 1.
+    // κ = 6: PF 8, band R ≥ 6 → {2, 3}; u 0, 0.6 → 2, 3.
+    let got = near_frontier_pick(&returns, &costs, &kappas, &u, 2.0).unwrap();
+    let want = [None, Some(4), Some(0), Some(1), Some(1), Some(2), Some(3)];
+    assert_eq!(got, want);
+    // δ = 0 is the listing's argmax.
+    let got = near_frontier_pick(&returns, &costs, &kappas, &u, 0.0).unwrap();
+    assert_eq!(
+        got,
+        [None, Some(1), Some(0), Some(0), Some(0), Some(2), Some(2)]
+    );
+}
+
+#[test]
+fn near_augmentation_with_zero_delta_is_the_listing() {
+    // κ ~ U(0.5, 5) never reaches the cost-5 pair; trajectory 5 (cost 3, return 4) is
+    // under the frontier, so only the band reaches it.
+    let returns = [5.0, 3.0, 8.0, 7.0, 1.0, 4.0];
+    let costs = [2.0, 1.0, 5.0, 5.0, 0.5, 3.0];
+    assert_eq!(
+        augment_near(&returns, &costs, 400, 0.0, 7).unwrap(),
+        augment_paper(&returns, &costs, 400, 7).unwrap()
+    );
+    let wide = augment_near(&returns, &costs, 400, 10.0, 7).unwrap();
+    let paper = augment_paper(&returns, &costs, 400, 7).unwrap();
+    let distinct = |a: &[cqdt_relabel::pareto::Augment]| {
+        let mut s: Vec<usize> = a.iter().map(|x| x.source).collect();
+        s.sort();
+        s.dedup();
+        s.len()
+    };
+    assert_eq!(distinct(&paper), 3);
+    assert_eq!(distinct(&wide), 4, "the band reaches every cost below 5");
+    for (w, p) in wide.iter().zip(&paper) {
+        assert_eq!(
+            (w.target_return, w.target_cost),
+            (p.target_return, p.target_cost)
+        );
+        assert!(costs[w.source] as f64 <= w.target_cost);
+    }
+}
+
+#[test]
+fn near_frontier_pick_refuses_bad_options() {
+    let (r, c) = ([1.0, 2.0], [0.0, 1.0]);
+    for delta in [-1.0, f64::NAN, f64::INFINITY] {
+        let err = near_frontier_pick(&r, &c, &[1.0], &[0.5], delta).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                Error::InvalidOption {
+                    name: "pf_options",
+                    ..
+                }
+            ),
+            "{delta}"
+        );
+    }
+    let err = near_frontier_pick(&r, &c, &[1.0], &[1.0], 0.0).unwrap_err();
+    assert!(matches!(err, Error::InvalidOption { name: "u", .. }));
+    let err = near_frontier_pick(&r, &c, &[f64::NAN], &[0.5], 0.0).unwrap_err();
+    assert!(matches!(
+        err,
+        Error::NonFinite {
+            field: "kappas",
+            index: 0
+        }
+    ));
+    assert!(near_frontier_pick(&r, &c, &[1.0, 2.0], &[0.5], 0.0).is_err());
 }

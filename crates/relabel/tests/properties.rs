@@ -390,3 +390,44 @@ fn optional_buffers_change_nothing_else() {
     assert!(lean.f[4].iter().all(|&x| x == 0.0) && lean.f[7].iter().all(|&x| x == 0.0));
     assert!(full.f[7].iter().any(|&x| x != 0.0)); // the full run did write episode_cost
 }
+
+/// The δ-band draw by brute force: the candidates sorted by (−R, index), the ⌊u·n⌋-th.
+fn near_pick_reference(r: &[f32], c: &[f32], kappa: f64, u: f64, delta: f64) -> Option<usize> {
+    let pf = (0..r.len())
+        .filter(|&i| c[i] as f64 <= kappa)
+        .map(|i| r[i] as f64)
+        .fold(None, |a: Option<f64>, v| Some(a.map_or(v, |a| a.max(v))))?;
+    let mut cand: Vec<usize> = (0..r.len())
+        .filter(|&i| c[i] as f64 <= kappa && r[i] as f64 >= pf - delta)
+        .collect();
+    cand.sort_by(|&a, &b| r[b].total_cmp(&r[a]).then(a.cmp(&b)));
+    let k = ((u * cand.len() as f64) as usize).min(cand.len() - 1);
+    Some(cand[k])
+}
+
+proptest! {
+    #[test]
+    fn near_frontier_pick_equals_brute_force(
+        rc in prop::collection::vec((0u8..12, 0u8..6), 1..40),
+        q in prop::collection::vec((-1.0f64..7.0, 0.0f64..1.0), 0..60),
+        delta in prop_oneof![Just(0.0f64), 0.0f64..6.0],
+    ) {
+        // Small integer returns and costs: ties on both axes are common.
+        let r: Vec<f32> = rc.iter().map(|p| p.0 as f32).collect();
+        let c: Vec<f32> = rc.iter().map(|p| p.1 as f32).collect();
+        let (kappas, u): (Vec<f64>, Vec<f64>) = q.into_iter().unzip();
+        let got = cqdt_relabel::near_pf::near_frontier_pick(&r, &c, &kappas, &u, delta).unwrap();
+        let want: Vec<Option<usize>> = kappas.iter().zip(&u)
+            .map(|(&k, &u)| near_pick_reference(&r, &c, k, u, delta)).collect();
+        prop_assert_eq!(got, want);
+    }
+
+    #[test]
+    fn near_augmentation_is_thread_count_independent(
+        rc in prop::collection::vec((0.0f32..10.0, 0.0f32..5.0), 1..30), n in 0usize..300,
+    ) {
+        let (r, c): (Vec<f32>, Vec<f32>) = rc.into_iter().unzip();
+        let go = |t| install(t, || cqdt_relabel::near_pf::augment_near(&r, &c, n, 1.5, 3).unwrap());
+        prop_assert_eq!(go(1), go(4));
+    }
+}

@@ -47,9 +47,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--pf",
-        choices=("paper", "osrl", "none"),
+        choices=("paper", "near", "osrl", "none"),
         default="paper",
-        help="Pareto-frontier augmentation (none = Ablation 2)",
+        help="Pareto-frontier augmentation: paper = Algorithm 4, near = its source drawn from "
+        "the --near-delta band under the frontier (a deviation), osrl = CDT's, none = "
+        "Ablation 2",
+    )
+    parser.add_argument(
+        "--near-delta",
+        type=float,
+        default=None,
+        help="--pf near: the band's depth under PF(kappa) as a share of the return range "
+        "(default 0.1)",
     )
     parser.add_argument("--pf-samples", type=int, default=None, help="Algorithm 4 draws")
     parser.add_argument(
@@ -151,6 +160,8 @@ def main(args: argparse.Namespace) -> int:
         if args.pf != "osrl":
             raise ConfigError("--augment-percent sizes OSRL's augmentation: use it with --pf osrl")
         check_augment_percent(share, "--augment-percent")
+    if args.near_delta is not None and args.pf != "near":
+        raise ConfigError("--near-delta sets the band of --pf near: use it with --pf near")
     mode = args.mode if q_r is not None else "none"
     if args.ctg_floor != "none" and mode not in ("joint", "separate"):
         raise ConfigError(
@@ -167,6 +178,7 @@ def main(args: argparse.Namespace) -> int:
         ctg_floor=args.ctg_floor,
         pf_samples=args.pf_samples,
         augment_percent=share,
+        near_delta=args.near_delta,
         seed=args.seed,
         tail=args.tail,
     )
