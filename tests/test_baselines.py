@@ -292,6 +292,17 @@ def test_lagrangian_critics_units_by_hand(bcq_run: Path) -> None:
     w_r = (1 - gamma**n) / (1 - gamma)  # the reward critic stops at every end
     assert np.allclose(hor_r, q_r / 0.05 * n / w_r, rtol=1e-5)
     assert np.allclose(hor_c, q_c / 0.05 * n * (1 - gamma), rtol=1e-5)  # the cost one never does
+    # timed: rewards as horizon; costs by C_t / C_t^γ of the row's own trajectory, by hand.
+    tim_r, tim_c = bank.evaluate(data, units="timed")
+    assert np.allclose(tim_r, hor_r)
+    c = data["costs"].reshape(-1, 5).astype(np.float64)
+    plain = np.cumsum(c[:, ::-1], axis=1)[:, ::-1]
+    disc = np.zeros_like(c)
+    for t in range(4, -1, -1):
+        disc[:, t] = c[:, t] + gamma * (disc[:, t + 1] if t < 4 else 0.0)
+    horizon = n.reshape(-1, 5) * (1 - gamma)
+    ratio = np.where(disc > 0, plain / np.where(disc > 0, disc, 1.0), horizon)
+    assert np.allclose(tim_c, q_c / 0.05 * ratio.ravel(), rtol=1e-5)
     act = bank.policy(1)(data["observations"][:4])
     assert act.shape == (4, 3) and np.abs(act).max() <= 1.0
 

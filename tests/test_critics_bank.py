@@ -11,7 +11,7 @@ import torch
 from test_critics_cmdp import lane_cmdp, single_thread, tiny_config  # noqa: F401
 
 from cqdt.critics import CPQConfig, CriticBank, train_cpq
-from cqdt.critics.units import horizon_factor
+from cqdt.critics.units import horizon_factor, timed_factor
 from cqdt.data.trajectories import Trajectories
 from cqdt.errors import CheckpointError, ConfigError, InvalidDatasetError
 
@@ -38,6 +38,15 @@ def test_evaluate_shapes_units_and_kappas(run) -> None:  # type: ignore[no-untyp
     f = horizon_factor(rem, term, bank.config.gamma, bank.config.bootstrap_timeouts)
     np.testing.assert_allclose(h_r, q_r * f, rtol=1e-5)
     np.testing.assert_allclose(h_c, q_c * f, rtol=1e-5)
+    # timed: the reward critic as horizon, the cost critic by each trajectory's timing.
+    t_r, t_c = bank.evaluate(data, units="timed")
+    index = Trajectories.of(data)
+    ft = timed_factor(data["costs"], index.offsets, bank.config.gamma, f)
+    np.testing.assert_allclose(t_r, h_r, rtol=1e-6)
+    np.testing.assert_allclose(t_c, q_c * ft, rtol=1e-5)
+    assert (ft != f).any()
+    with pytest.raises(InvalidDatasetError, match="costs"):
+        bank.evaluate({k: v for k, v in data.items() if k != "costs"}, units="timed")
 
 
 def test_policy_is_the_deterministic_actor(run) -> None:  # type: ignore[no-untyped-def]

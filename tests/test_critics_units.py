@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from test_critics_cmdp import single_thread  # noqa: F401
 
+from cqdt import _relabel
 from cqdt.critics.config import discounted_threshold
-from cqdt.critics.units import discounted_weight, horizon_factor, to_rtg_units
+from cqdt.critics.units import discounted_weight, horizon_factor, timed_factor, to_rtg_units
 from cqdt.data.trajectories import Trajectories
 from cqdt.errors import ConfigError, InvalidDatasetError
 
@@ -86,3 +87,49 @@ def test_horizon_units_recover_rtg_of_a_constant_reward() -> None:
 def test_unknown_units_are_rejected() -> None:
     with pytest.raises(ConfigError, match="units"):
         to_rtg_units(np.zeros((1, 2)), scale=1.0, units="discounted")  # type: ignore[arg-type]
+
+
+def _slow_discounted_ctg(values, offsets, gamma):
+    out = np.zeros(len(values))
+    for a, b in zip(offsets[:-1], offsets[1:], strict=True):
+        acc = 0.0
+        for i in range(b - 1, a - 1, -1):
+            acc = float(values[i]) + gamma * acc
+            out[i] = acc
+    return out
+
+
+def test_discounted_returns_to_go_match_a_slow_reference() -> None:
+    rng = np.random.default_rng(5)
+    values = rng.integers(0, 2, 300).astype(np.float32)
+    offsets = np.unique(np.concatenate([[0, 300], rng.integers(1, 300, 25)])).astype(np.int64)
+    for gamma in (0.5, 0.99, 1.0):
+        got = _relabel.discounted_returns_to_go(values, offsets, gamma)
+        np.testing.assert_allclose(got, _slow_discounted_ctg(values, offsets, gamma), rtol=1e-12)
+    with pytest.raises(ValueError, match="gamma"):
+        _relabel.discounted_returns_to_go(values, offsets, 0.0)
+
+
+def test_timed_factor_known_answer_and_a_perfect_critic() -> None:
+    # One trajectory with costs [0, 1, 0, 1] (γ = 0.5): C = [2, 2, 1, 1],
+    # C^γ = [0.625, 1.25, 0.5, 1]; a second one without cost keeps the horizon factor.
+    costs = np.array([0, 1, 0, 1, 0, 0], np.float32)
+    offsets = np.array([0, 4, 6], np.int64)
+    horizon = np.full(6, 7.0)
+    got = timed_factor(costs, offsets, 0.5, horizon)
+    np.testing.assert_allclose(got, [3.2, 1.6, 2.0, 1.0, 7.0, 7.0])
+    # A critic that knows the data's discounted cost-to-go reads the true CTG in timed
+    # units, and late costs make the horizon conversion under-read it.
+    rng = np.random.default_rng(0)
+    n, gamma, scale = 200, 0.99, 0.1
+    late = (np.arange(n) > 150).astype(np.float32) * (rng.random(n) < 0.5)
+    off = np.array([0, n], np.int64)
+    q = scale * _slow_discounted_ctg(late, off, gamma)
+    rem = np.arange(n, 0, -1)
+    f_h = horizon_factor(rem, np.ones(n, bool), gamma, bootstrap_timeouts=False)
+    f_t = timed_factor(late, off, gamma, f_h)
+    true_ctg = _slow_discounted_ctg(late, off, 1.0)
+    timed = to_rtg_units(q[None], scale=scale, units="timed", factor=f_t)[0]
+    np.testing.assert_allclose(timed, true_ctg, rtol=1e-5)
+    horizon_read = to_rtg_units(q[None], scale=scale, units="horizon", factor=f_h)[0]
+    assert horizon_read[0] < 0.6 * true_ctg[0]

@@ -18,6 +18,7 @@ __all__ = [
     "augment_osrl",
     "augment_paper",
     "consistent_windows",
+    "discounted_returns_to_go",
     "episode_offsets",
     "find_non_finite",
     "label_trajectories",
@@ -30,6 +31,9 @@ __version__: str
 
 def episode_offsets(terminals: _Bool, timeouts: _Bool, drop_tail: bool) -> tuple[_I64, int]: ...
 def returns_to_go(values: _F32, offsets: _I64, num_threads: int = 0) -> _F32: ...
+def discounted_returns_to_go(
+    values: _F32, offsets: _I64, gamma: float, num_threads: int = 0
+) -> _F64: ...
 def label_trajectories(
     rewards: _F32,
     costs: _F32,

@@ -57,7 +57,12 @@ class RelabelConfig:
         "`cqdt critics --key value` parses them: a critic variant in one sweep line",
     )
     kappas: tuple[float, ...] = field((), "cost limits of the critics; empty: the task's list")
-    critic_units: Literal["horizon", "literal"] = field("horizon", "units of critic values")
+    critic_units: Literal["horizon", "literal", "timed"] = field(
+        "horizon",
+        "units of critic values: horizon spreads a discounted value evenly over the remaining "
+        "steps; timed (a deviation) reads the cost critic with the trajectory's own cost "
+        "timing, C_t / C_t^gamma (cqdt.critics.units)",
+    )
     critics_dir: str = field("", "reuse critics trained before (a train_cpq run dir)")
 
 

@@ -91,6 +91,26 @@ fn returns_to_go<'py>(
     Ok(out.into_pyarray(py))
 }
 
+#[pyfunction]
+#[pyo3(signature = (values, offsets, gamma, num_threads=0))]
+fn discounted_returns_to_go<'py>(
+    py: Python<'py>,
+    values: PyReadonlyArray1<'py, f32>,
+    offsets: PyReadonlyArray1<'py, i64>,
+    gamma: f64,
+    num_threads: usize,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    let (v, o) = (slice(&values, "values")?, slice(&offsets, "offsets")?);
+    let out = py
+        .detach(|| {
+            install(num_threads, || {
+                episodes::discounted_returns_to_go(v, o, gamma)
+            })
+        })
+        .map_err(|e| to_py(py, e))?;
+    Ok(out.into_pyarray(py))
+}
+
 type F32Array<'py> = Bound<'py, PyArray1<f32>>;
 
 #[pyfunction]
@@ -336,6 +356,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?; // the one version, Cargo's
     m.add_function(wrap_pyfunction!(episode_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(returns_to_go, m)?)?;
+    m.add_function(wrap_pyfunction!(discounted_returns_to_go, m)?)?;
     m.add_function(wrap_pyfunction!(select_kappa, m)?)?;
     m.add_function(wrap_pyfunction!(label_trajectories, m)?)?;
     m.add_function(wrap_pyfunction!(pareto_frontier, m)?)?;

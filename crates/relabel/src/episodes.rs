@@ -136,6 +136,32 @@ pub(crate) fn suffix_sums(values: &[f32], offsets: &[i64]) -> Vec<f32> {
     out
 }
 
+/// Discounted returns-to-go Σ_k γ^k v_{t+k} of every step within its trajectory,
+/// accumulated back to front in f64 (the critic-unit conversion divides by them).
+pub fn discounted_returns_to_go(values: &[f32], offsets: &[i64], gamma: f64) -> Result<Vec<f64>> {
+    validate_offsets(offsets, values.len())?;
+    check_finite("values", values)?;
+    if !(gamma.is_finite() && gamma > 0.0 && gamma <= 1.0) {
+        return Err(Error::InvalidOption {
+            name: "gamma",
+            reason: format!("must be in (0, 1], got {gamma}"),
+        });
+    }
+    let mut out = vec![0.0f64; values.len()];
+    split_mut(&mut out, offsets)
+        .into_par_iter()
+        .zip(offsets.par_windows(2))
+        .for_each(|(o, w)| {
+            let mut acc = 0.0f64;
+            let part = &values[w[0] as usize..w[1] as usize];
+            for (o, &v) in o.iter_mut().rev().zip(part.iter().rev()) {
+                acc = v as f64 + gamma * acc;
+                *o = acc;
+            }
+        });
+    Ok(out)
+}
+
 /// Trajectory lengths from offsets.
 pub fn lengths(offsets: &[i64]) -> Vec<i64> {
     offsets.windows(2).map(|w| w[1] - w[0]).collect()

@@ -1,6 +1,6 @@
 //! Hand-worked known answers for each algorithm of the core.
 
-use cqdt_relabel::episodes::{episode_offsets, returns_to_go, Tail};
+use cqdt_relabel::episodes::{discounted_returns_to_go, episode_offsets, returns_to_go, Tail};
 use cqdt_relabel::error::Error;
 use cqdt_relabel::near_pf::{augment_near, near_frontier_pick};
 use cqdt_relabel::osrl_pf::{pareto_set, polyfit, polyval};
@@ -430,4 +430,20 @@ fn near_frontier_pick_refuses_bad_options() {
         }
     ));
     assert!(near_frontier_pick(&r, &c, &[1.0, 2.0], &[0.5], 0.0).is_err());
+}
+
+#[test]
+fn discounted_returns_to_go_known_answer() {
+    // Trajectories [1, 0, 2] and [4]; γ = 0.5: [1 + 0.5·(0 + 0.5·2), 0 + 0.5·2, 2], [4].
+    let got = discounted_returns_to_go(&[1.0, 0.0, 2.0, 4.0], &[0, 3, 4], 0.5).unwrap();
+    assert_eq!(got, vec![1.5, 1.0, 2.0, 4.0]);
+    let plain = discounted_returns_to_go(&[1.0, 2.0, 3.0], &[0, 3], 1.0).unwrap();
+    assert_eq!(plain, vec![6.0, 5.0, 3.0]);
+    for g in [0.0, -0.5, 1.5, f64::NAN] {
+        let err = discounted_returns_to_go(&[1.0], &[0, 1], g).unwrap_err();
+        assert!(
+            matches!(err, Error::InvalidOption { name: "gamma", .. }),
+            "{g}"
+        );
+    }
 }

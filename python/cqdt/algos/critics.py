@@ -24,7 +24,7 @@ import torch
 
 from cqdt.algos.base import Baseline, double_q_min, repeat_kappas
 from cqdt.critics.transitions import check_arrays, check_dims
-from cqdt.critics.units import Units, horizon_factor, to_rtg_units
+from cqdt.critics.units import Units, check_units, horizon_factor, timed_factor, to_rtg_units
 from cqdt.data.trajectories import Trajectories
 from cqdt.errors import ConfigError
 from cqdt.presets import TrainConfig
@@ -47,10 +47,11 @@ class ValueFunctions(Protocol):
 def _arrays_and_steps_left(
     dataset: Mapping[str, Any], algo: Baseline, units: Units, tail: Literal["error", "open"]
 ) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
-    """The validated arrays the critics read, and (for `horizon`) the steps left per row."""
-    if units not in ("literal", "horizon"):
-        raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
-    arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
+    """The validated arrays the critics read (with the costs for `timed`), and (for
+    `horizon`, `timed`) the steps left per row."""
+    check_units(units)
+    keys = ("observations", "actions", "terminals", "timeouts")
+    arrays = check_arrays(dataset, keys + (("costs",) if units == "timed" else ()))
     check_dims(arrays, algo.obs_dim, algo.act_dim, "the critic checkpoint")
     if units == "literal":
         return arrays, None
@@ -110,6 +111,10 @@ class LagrangianCritics:
         arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
         f_r = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=False)
         f_c = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=True)
+        if units == "timed":  # the cost critic read with each trajectory's own cost timing
+            index = Trajectories.of(arrays, tail=tail)
+            costs = np.asarray(arrays["costs"], np.float32)[: index.n_steps]
+            f_c = timed_factor(costs, index.offsets, self.cfg.baselines.gamma, f_c)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"])
         return (
             to_rtg_units(q_r, scale=self.cfg.baselines.mlp_reward_scale, units=units, factor=f_r),

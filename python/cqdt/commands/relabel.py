@@ -28,9 +28,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--critics", type=Path, help="CPQ run directory or .npz with q_r, q_c")
     parser.add_argument(
         "--units",
-        choices=("horizon", "literal"),
+        choices=("horizon", "literal", "timed"),
         default="horizon",
-        help="critic-to-RTG unit conversion when --critics is a run directory",
+        help="critic-to-RTG unit conversion when --critics is a run directory (timed, a "
+        "deviation: the cost critic read with each trajectory's own cost timing)",
     )
     parser.add_argument(
         "--mode",

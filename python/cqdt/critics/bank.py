@@ -15,7 +15,7 @@ from cqdt.critics.config import CPQConfig, config_from_dict
 from cqdt.critics.cpq import CPQModel
 from cqdt.critics.nets import BatchedLinear
 from cqdt.critics.transitions import check_arrays, check_dims
-from cqdt.critics.units import Units, horizon_factor, to_rtg_units
+from cqdt.critics.units import Units, check_units, horizon_factor, timed_factor, to_rtg_units
 from cqdt.data.trajectories import Trajectories
 from cqdt.errors import CheckpointError, ConfigError, InvalidDatasetError
 from cqdt.runtime import resolve_device
@@ -97,23 +97,28 @@ class CriticBank:
         tail: Literal["error", "open"] = "error",
     ) -> tuple[np.ndarray, np.ndarray]:
         """Q_r(s_t, a_t), Q_c(s_t, a_t) for every step and κ, float32 [m, N], in undiscounted
-        RTG/CTG units ready for `cqdt.relabel_dataset` (see `cqdt.critics.units`)."""
-        if units not in ("literal", "horizon"):
-            raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
+        RTG/CTG units ready for `cqdt.relabel_dataset` (see `cqdt.critics.units`; `timed`
+        also reads the dataset's `costs`)."""
+        check_units(units)
         if batch_size < 1:
             raise ConfigError(f"batch_size must be >= 1, got {batch_size}")
-        arrays = check_arrays(dataset, ("observations", "actions", "terminals", "timeouts"))
+        keys = ("observations", "actions", "terminals", "timeouts")
+        arrays = check_arrays(dataset, keys + (("costs",) if units == "timed" else ()))
         check_dims(arrays, self.obs_dim, self.act_dim, "the critic checkpoint")
-        factor = None
-        if units == "horizon":
-            _, remaining, ends_terminal = Trajectories.of(arrays, tail=tail).positions()
-            factor = horizon_factor(
+        factor_r = factor_c = None
+        if units != "literal":
+            index = Trajectories.of(arrays, tail=tail)
+            _, remaining, ends_terminal = index.positions()
+            factor_r = factor_c = horizon_factor(
                 remaining, ends_terminal, self.config.gamma, self.config.bootstrap_timeouts
             )
+            if units == "timed":
+                costs = np.asarray(arrays["costs"], np.float32)[: index.n_steps]
+                factor_c = timed_factor(costs, index.offsets, self.config.gamma, factor_r)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"], batch_size)
         return (
-            to_rtg_units(q_r, scale=self.config.reward_scale, units=units, factor=factor),
-            to_rtg_units(q_c, scale=self.config.cost_scale, units=units, factor=factor),
+            to_rtg_units(q_r, scale=self.config.reward_scale, units=units, factor=factor_r),
+            to_rtg_units(q_c, scale=self.config.cost_scale, units=units, factor=factor_c),
         )
 
     def policy(self, kappa_index: int) -> Callable[[np.ndarray], np.ndarray]:

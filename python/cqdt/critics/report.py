@@ -5,7 +5,8 @@ On a real task the only ground truth a critic has is its own policy's episodes, 
   next to the critics' Q_r, Q_c at (s_0, π(s_0)) of those very episodes, and next to the
   returns of the data's trajectories that cost at most κ (a policy that stands still is
   cheap and easy to predict, and no policy to relabel toward);
-and over the dataset, per unit convention (`horizon`, `literal`):
+and over the dataset, per unit convention (`horizon`, `literal`, `timed`; the policy rows
+read horizon and literal only, as a rollout keeps no per-step costs):
 - monotonicity of Q_c(s_0, a_0) in κ (the policy of a looser limit spends more, so its
   cost critic should not predict less);
 - the share of negative Q_c (a cost critic below zero is wrong in sign);
@@ -213,7 +214,7 @@ def critics_report(
     episodes: int = 10,
     seed: int = 0,
     num_envs: int = 10,
-    units: Sequence[Units] = ("horizon", "literal"),
+    units: Sequence[Units] = ("horizon", "literal", "timed"),
 ) -> dict[str, Any]:
     """The whole report of the bank in `run_dir` on `dataset` (see the module docstring)."""
     bank = CriticBank.load(run_dir)

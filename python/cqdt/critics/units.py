@@ -10,6 +10,14 @@ R_t = Σ_k r_{t+k} over the rest of the trajectory. Two conversions:
   through (its value runs past the data's end). Q(1−γ)/W is the discounted average per-step
   value; times n it is that average over the remaining undiscounted horizon. Exact when
   the per-step reward is constant.
+* ``timed`` (a deviation, for the cost critic): Q_c / ρ · C_t / C_t^γ, with C_t and C_t^γ
+  the data trajectory's own undiscounted and discounted cost-to-go from t, so the critic's
+  discounted value is read with the timing of the costs it is compared against. The
+  horizon conversion spreads the cost evenly over the remaining steps, which under-reads
+  costs that come late: a perfect γ = 0.99 critic reads 0.51 of the generated DroneRun
+  file's C_0 in horizon units (benchmarks/cost_timing.py), 1.0 in timed units. Steps with
+  no cost left (C_t^γ = 0) keep the horizon factor; the reward critic keeps the horizon
+  conversion (rewards are dense, and may be negative).
 """
 
 from __future__ import annotations
@@ -20,7 +28,8 @@ import numpy as np
 
 from cqdt.errors import ConfigError
 
-Units = Literal["literal", "horizon"]
+Units = Literal["literal", "horizon", "timed"]
+UNITS: tuple[Units, ...] = ("literal", "horizon", "timed")
 
 
 def discounted_weight(n: np.ndarray, gamma: float) -> np.ndarray:
@@ -43,6 +52,28 @@ def horizon_factor(
     return out
 
 
+def timed_factor(
+    costs: np.ndarray, offsets: np.ndarray, gamma: float, horizon: np.ndarray
+) -> np.ndarray:
+    """C_t / C_t^γ per step (see the module docstring), `horizon` where no cost remains;
+    float64 [N]."""
+    from cqdt import _relabel
+
+    c = np.ascontiguousarray(costs, dtype=np.float32)
+    o = np.ascontiguousarray(offsets, dtype=np.int64)
+    plain = _relabel.discounted_returns_to_go(c, o, 1.0)
+    disc = _relabel.discounted_returns_to_go(c, o, float(gamma))
+    ok = (disc > 0) & (plain > 0)
+    out: np.ndarray = np.where(ok, plain / np.where(ok, disc, 1.0), horizon)
+    return out
+
+
+def check_units(units: object) -> None:
+    """Refuse an unknown unit convention with the choices named."""
+    if units not in UNITS:
+        raise ConfigError(f"units must be one of {UNITS}, got {units!r}")
+
+
 def to_rtg_units(
     q: np.ndarray,
     *,
@@ -50,13 +81,13 @@ def to_rtg_units(
     units: Units,
     factor: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Convert critic values q [m, N] to RTG units: q/scale (literal) or q/scale·factor."""
+    """Convert critic values q [m, N] to RTG units: q/scale (literal) or q/scale·factor
+    (horizon, timed: the per-step factor of that convention)."""
+    check_units(units)
     if units == "literal":
         out = np.asarray(q, dtype=np.float64) / scale
-    elif units == "horizon":
-        if factor is None:
-            raise ConfigError("units='horizon' needs the per-step horizon factor")
-        out = np.asarray(q, dtype=np.float64) / scale * factor[None, :]
     else:
-        raise ConfigError(f"units must be 'literal' or 'horizon', got {units!r}")
+        if factor is None:
+            raise ConfigError(f"units={units!r} needs the per-step factor")
+        out = np.asarray(q, dtype=np.float64) / scale * factor[None, :]
     return np.ascontiguousarray(out, dtype=np.float32)
