@@ -1,14 +1,15 @@
 """Where a training table's sampling mass sits by cost label, against what its trajectories
 really cost: the diagnosis of CQDT's unsafety at low κ.
 
-For each recipe (CDT; CDT with Algorithm 4; CQDT; CQDT with OSRL's augmentation; CQDT
-without augmentation; CQDT with the separate relabel; CQDT with its weights on true costs,
-`--weights-basis true`; CQDT with each `--ctg-floor`) it builds the exact table a `cqdt
-train` run would train on (`cqdt.pipeline.prepare`, with a finished critic bank), weighs
-its trajectories with the run's `sample_weights`, and reports, for each κ, the share of
-sampling mass whose CTG label at t = 0 is <= κ, and how much of that mass lies on
-trajectories whose true episode cost is > κ. A label <= κ is what the policy is
-conditioned on when it is asked for κ; mass there on dearer trajectories teaches it that
+For each recipe (CDT; CDT with Algorithm 4; CQDT; CQDT with OSRL's augmentation; CDT and
+CQDT with Algorithm 4 drawing from the δ-band, `pf_method near`, and CQDT with it and timed
+critic units; CQDT without augmentation; CQDT with the separate relabel; CQDT with its
+weights on true costs, `--weights-basis true`; CQDT with each `--ctg-floor`) it builds the
+exact table a `cqdt train` run would train on (`cqdt.pipeline.prepare`, with a finished
+critic bank), weighs its trajectories with the run's `sample_weights`, and reports, for
+each κ, the share of sampling mass whose CTG label at t = 0 is <= κ, and how much of that
+mass lies on trajectories whose true episode cost is > κ. A label <= κ is what the policy
+is conditioned on when it is asked for κ; mass there on dearer trajectories teaches it that
 dear behaviour fits a cheap limit.
 
 It also reports the mass next to the evaluation's own query (RTG label within `--margin` of
@@ -46,6 +47,9 @@ RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cqdt": ("cqdt", {}),
     "cdt, Algorithm 4": ("cdt", {"pf_method": "paper"}),
     "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
+    "cdt, Algorithm 4 near": ("cdt", {"pf_method": "near"}),
+    "cqdt, Algorithm 4 near": ("cqdt", {"pf_method": "near"}),
+    "cqdt, timed units, Algorithm 4 near": ("cqdt", {"pf_method": "near", "critic_units": "timed"}),
     "cqdt, no augmentation": ("cqdt", {"pf": False}),
     "cqdt, separate relabel": ("cqdt", {"separate": True}),
     "cqdt, weights on true cost": ("cqdt", {"weights_basis": "true"}),
@@ -134,11 +138,16 @@ def main() -> None:
     parser.add_argument(
         "--margin", type=float, default=50.0, help="RTG distance below the target return"
     )
+    parser.add_argument(
+        "--recipes", nargs="+", choices=sorted(RECIPES), default=None, help="default: all"
+    )
     parser.add_argument("--out", required=True, help="JSON file")
     args = parser.parse_args()
     report: dict[str, Any] = {"task": args.task, "preset": args.preset, "recipes": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for name, (algo, extra) in RECIPES.items():
+            if args.recipes is not None and name not in args.recipes:
+                continue
             cfg = preset(
                 args.preset,
                 task=args.task,

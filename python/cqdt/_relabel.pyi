@@ -14,7 +14,6 @@ _Bool = npt.NDArray[np.bool_]
 __all__ = [
     "WindowSampler",
     "__version__",
-    "augment_near",
     "augment_osrl",
     "augment_paper",
     "consistent_windows",
@@ -47,15 +46,12 @@ def label_trajectories(
 def select_kappa(q_c_first: _F32, cost_returns: _F32) -> _I64: ...
 def pareto_frontier(returns: _F32, cost_returns: _F32, kappas: _F64) -> tuple[_F64, _I64]: ...
 def augment_paper(
-    returns: _F32, cost_returns: _F32, n_samples: int, seed: int, num_threads: int = 0
-) -> tuple[_I64, _F64, _F64]: ...
-def augment_near(
     returns: _F32,
     cost_returns: _F32,
     n_samples: int,
-    delta: float,
     seed: int,
     num_threads: int = 0,
+    delta: float | None = None,
 ) -> tuple[_I64, _F64, _F64]: ...
 def near_frontier_pick(
     returns: _F32, cost_returns: _F32, kappas: _F64, u: _F64, delta: float

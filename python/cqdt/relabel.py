@@ -373,7 +373,7 @@ def _augment(
         else:
             share = _near_delta(options)
             delta = share * (float(np.ptp(ret)) if ret.size else 0.0)
-            src, tr, tc = _relabel.augment_near(ret, cost, count, delta, seed64, nt)
+            src, tr, tc = _relabel.augment_paper(ret, cost, count, seed64, nt, delta)
             extra = {"pf_near_delta": share, "pf_near_band": delta}
     else:
         if n_samples is not None:

@@ -203,8 +203,10 @@ fn aug_arrays(py: Python<'_>, aug: Vec<Augment>) -> AugArrays<'_> {
     )
 }
 
+/// Algorithm 4; with `delta`, its source drawn from the δ-band under the frontier
+/// (`pf_method="near"`).
 #[pyfunction]
-#[pyo3(signature = (returns, cost_returns, n_samples, seed, num_threads=0))]
+#[pyo3(signature = (returns, cost_returns, n_samples, seed, num_threads=0, delta=None))]
 fn augment_paper<'py>(
     py: Python<'py>,
     returns: PyReadonlyArray1<'py, f32>,
@@ -212,27 +214,7 @@ fn augment_paper<'py>(
     n_samples: usize,
     seed: u64,
     num_threads: usize,
-) -> PyResult<AugArrays<'py>> {
-    let (r, c) = (
-        slice(&returns, "returns")?,
-        slice(&cost_returns, "cost_returns")?,
-    );
-    let aug = py
-        .detach(|| install(num_threads, || pareto::augment_paper(r, c, n_samples, seed)))
-        .map_err(|e| to_py(py, e))?;
-    Ok(aug_arrays(py, aug))
-}
-
-#[pyfunction]
-#[pyo3(signature = (returns, cost_returns, n_samples, delta, seed, num_threads=0))]
-fn augment_near<'py>(
-    py: Python<'py>,
-    returns: PyReadonlyArray1<'py, f32>,
-    cost_returns: PyReadonlyArray1<'py, f32>,
-    n_samples: usize,
-    delta: f64,
-    seed: u64,
-    num_threads: usize,
+    delta: Option<f64>,
 ) -> PyResult<AugArrays<'py>> {
     let (r, c) = (
         slice(&returns, "returns")?,
@@ -240,8 +222,9 @@ fn augment_near<'py>(
     );
     let aug = py
         .detach(|| {
-            install(num_threads, || {
-                near_pf::augment_near(r, c, n_samples, delta, seed)
+            install(num_threads, || match delta {
+                None => pareto::augment_paper(r, c, n_samples, seed),
+                Some(d) => near_pf::augment_near(r, c, n_samples, d, seed),
             })
         })
         .map_err(|e| to_py(py, e))?;
@@ -361,7 +344,6 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(label_trajectories, m)?)?;
     m.add_function(wrap_pyfunction!(pareto_frontier, m)?)?;
     m.add_function(wrap_pyfunction!(augment_paper, m)?)?;
-    m.add_function(wrap_pyfunction!(augment_near, m)?)?;
     m.add_function(wrap_pyfunction!(near_frontier_pick, m)?)?;
     m.add_function(wrap_pyfunction!(augment_osrl, m)?)?;
     m.add_function(wrap_pyfunction!(consistent_windows, m)?)?;

@@ -7,11 +7,8 @@
 //! CarCircle file: 11 distinct sources for 300 draws, one with 22% of them). With δ = 0 the
 //! set is the argmax and its ties, so the listing is the δ = 0 case.
 
-use rayon::prelude::*;
-
 use crate::error::{check_len, Error, Result};
-use crate::pareto::{check_samples, Augment, Frontier};
-use crate::rng::Rng;
+use crate::pareto::{check_samples, draws, Augment, Frontier};
 
 /// A Fenwick tree of counts: insert one, count a prefix, find the k-th inserted.
 struct Counts {
@@ -121,9 +118,9 @@ pub fn near_frontier_pick(
     Ok(out)
 }
 
-/// Algorithm 4 with the spread source: κ_i ~ U(c_min, c_max) and ρ_i ~ U(PF(κ_i), r_max) as
-/// the listing draws them (the same streams, so the same seed gives the same targets as
-/// [`crate::pareto::augment_paper`]), then τ* from the δ-band by a third draw.
+/// Algorithm 4 with the spread source: κ_i and ρ_i drawn as the listing draws them (the
+/// same streams, so the same seed gives the same targets as
+/// [`crate::pareto::augment_paper`]), then τ* from the δ-band by a third uniform.
 pub fn augment_near(
     returns: &[f32],
     costs: &[f32],
@@ -133,32 +130,17 @@ pub fn augment_near(
 ) -> Result<Vec<Augment>> {
     check_samples(n_samples)?;
     let frontier = Frontier::new(returns, costs)?;
-    let (c_min, c_max) = frontier.cost_range();
-    let r_max = returns
-        .iter()
-        .fold(f64::NEG_INFINITY, |a, &r| a.max(r as f64));
-    let draws: Vec<(f64, f64, f64)> = (0..n_samples)
-        .into_par_iter()
-        .map(|i| {
-            let mut rng = Rng::stream(seed, 0xA4, i as u64);
-            let kappa = rng.uniform_range(c_min, c_max);
-            let (pf, _) = frontier
-                .query(kappa)
-                .expect("kappa >= c_min, so the cheapest trajectory qualifies");
-            let rho = rng.uniform_range(pf, r_max);
-            (kappa, rho, rng.uniform())
-        })
-        .collect();
-    let kappas: Vec<f64> = draws.iter().map(|d| d.0).collect();
-    let u: Vec<f64> = draws.iter().map(|d| d.2).collect();
+    let draws = draws(&frontier, returns, n_samples, seed);
+    let kappas: Vec<f64> = draws.iter().map(|d| d.kappa).collect();
+    let u: Vec<f64> = draws.iter().map(|d| d.u).collect();
     let sources = near_frontier_pick(returns, costs, &kappas, &u, delta)?;
     Ok(draws
         .iter()
         .zip(sources)
-        .map(|(&(kappa, rho, _), s)| Augment {
+        .map(|(d, s)| Augment {
             source: s.expect("kappa >= c_min"),
-            target_return: rho,
-            target_cost: kappa,
+            target_return: d.rho,
+            target_cost: d.kappa,
         })
         .collect())
 }

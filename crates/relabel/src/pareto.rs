@@ -85,9 +85,49 @@ pub fn check_samples(n_samples: usize) -> Result<()> {
     Ok(())
 }
 
+/// One draw of Algorithm 4: κ_i, ρ_i, the frontier's argmax τ* for κ_i, and a third
+/// uniform of the same stream (what [`crate::near_pf`] draws its source with).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Draw {
+    pub kappa: f64,
+    pub rho: f64,
+    pub argmax: usize,
+    pub u: f64,
+}
+
+/// Algorithm 4's draws (lines 3–5): κ_i ~ U(c_min, c_max), ρ_i ~ U(PF(κ_i), r_max), τ*.
+/// Sample i uses its own random stream, so the result is independent of thread count.
+pub(crate) fn draws(
+    frontier: &Frontier,
+    returns: &[f32],
+    n_samples: usize,
+    seed: u64,
+) -> Vec<Draw> {
+    let (c_min, c_max) = frontier.cost_range();
+    let r_max = returns
+        .iter()
+        .fold(f64::NEG_INFINITY, |a, &r| a.max(r as f64));
+    (0..n_samples)
+        .into_par_iter()
+        .map(|i| {
+            let mut rng = Rng::stream(seed, 0xA4, i as u64);
+            let kappa = rng.uniform_range(c_min, c_max);
+            let (pf, argmax) = frontier
+                .query(kappa)
+                .expect("kappa >= c_min, so the cheapest trajectory qualifies");
+            let rho = rng.uniform_range(pf, r_max);
+            Draw {
+                kappa,
+                rho,
+                argmax,
+                u: rng.uniform(),
+            }
+        })
+        .collect()
+}
+
 /// Algorithm 4 (paper): for i = 1..N draw κ_i ~ U(c_min, c_max), ρ_i ~ U(PF(κ_i), r_max),
 /// take τ* = argmax{R : C ≤ κ_i}, and relabel a copy of τ* to start at (ρ_i, κ_i).
-/// Sample i uses its own random stream, so the result is independent of thread count.
 pub fn augment_paper(
     returns: &[f32],
     costs: &[f32],
@@ -96,24 +136,12 @@ pub fn augment_paper(
 ) -> Result<Vec<Augment>> {
     check_samples(n_samples)?;
     let frontier = Frontier::new(returns, costs)?;
-    let (c_min, c_max) = frontier.cost_range();
-    let r_max = returns
-        .iter()
-        .fold(f64::NEG_INFINITY, |a, &r| a.max(r as f64));
-    Ok((0..n_samples)
-        .into_par_iter()
-        .map(|i| {
-            let mut rng = Rng::stream(seed, 0xA4, i as u64);
-            let kappa = rng.uniform_range(c_min, c_max);
-            let (pf, source) = frontier
-                .query(kappa)
-                .expect("kappa >= c_min, so the cheapest trajectory qualifies");
-            let rho = rng.uniform_range(pf, r_max);
-            Augment {
-                source,
-                target_return: rho,
-                target_cost: kappa,
-            }
+    Ok(draws(&frontier, returns, n_samples, seed)
+        .into_iter()
+        .map(|d| Augment {
+            source: d.argmax,
+            target_return: d.rho,
+            target_cost: d.kappa,
         })
         .collect())
 }
