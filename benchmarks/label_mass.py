@@ -49,6 +49,7 @@ RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cqdt, OSRL's augmentation": ("cqdt", {"pf_method": "osrl"}),
     "cdt, Algorithm 4 near": ("cdt", {"pf_method": "near"}),
     "cqdt, Algorithm 4 near": ("cqdt", {"pf_method": "near"}),
+    "cqdt, timed units": ("cqdt", {"critic_units": "timed"}),
     "cqdt, timed units, Algorithm 4 near": ("cqdt", {"pf_method": "near", "critic_units": "timed"}),
     "cqdt, no augmentation": ("cqdt", {"pf": False}),
     "cqdt, separate relabel": ("cqdt", {"separate": True}),
