@@ -36,11 +36,11 @@ from typing import Any
 import numpy as np
 
 from cqdt.data.tasks import get_task
-from cqdt.evaluate import default_target_return
 from cqdt.pipeline import prepare
 from cqdt.presets import preset
 from cqdt.relabeled import KIND_AUGMENTED, RelabeledDataset
 from cqdt.sampler import trajectory_weights
+from cqdt.train import evaluation_targets
 
 RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
     "cdt": ("cdt", {}),
@@ -168,8 +168,8 @@ def main() -> None:
                 else trajectory_weights(table, scheme, basis=cfg.optim.weights_basis)
             )
             label_c0, label_r0 = table.initial_costs(), table.initial_returns()
-            fixed = cfg.eval.target_return
-            target = default_target_return(get_task(args.task)) if fixed is None else fixed
+            # The run's own R* (Table 1's protocol: one return target for every κ).
+            target = evaluation_targets(cfg, get_task(args.task))[0][0]
             rows = {
                 f"{k:g}": {
                     **label_mass(label_c0, true_cost, w, k),
