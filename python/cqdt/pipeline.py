@@ -349,7 +349,7 @@ def prepare(
         ctg_floor=rel.ctg_floor,
         keep_unchanged=rel.keep_unchanged,
         augment_percent=rel.augment_percent,
-        near_delta=rel.near_delta if method == "near" else None,
+        near_delta=rel.near_delta,
         seed=cfg.seed,
     )
     stats = {"mode": mode, "pf_method": method, **dict(getattr(relabeled, "stats", {}))}

@@ -67,12 +67,7 @@ pub fn near_frontier_pick(
     delta: f64,
 ) -> Result<Vec<Option<usize>>> {
     check_len("u", kappas.len(), u.len())?;
-    if !(delta.is_finite() && delta >= 0.0) {
-        return Err(Error::InvalidOption {
-            name: "pf_options",
-            reason: format!("delta must be finite and >= 0, got {delta}"),
-        });
-    }
+    check_delta(delta)?;
     if let Some(index) = kappas.iter().position(|k| k.is_nan()) {
         return Err(Error::NonFinite {
             field: "kappas",
@@ -86,6 +81,28 @@ pub fn near_frontier_pick(
         });
     }
     let frontier = Frontier::new(returns, costs)?;
+    Ok(pick(&frontier, returns, costs, kappas, u, delta))
+}
+
+fn check_delta(delta: f64) -> Result<()> {
+    if !(delta.is_finite() && delta >= 0.0) {
+        return Err(Error::InvalidOption {
+            name: "pf_options",
+            reason: format!("delta must be finite and >= 0, got {delta}"),
+        });
+    }
+    Ok(())
+}
+
+/// [`near_frontier_pick`] on checked inputs and the frontier already built from them.
+fn pick(
+    frontier: &Frontier,
+    returns: &[f32],
+    costs: &[f32],
+    kappas: &[f64],
+    u: &[f64],
+    delta: f64,
+) -> Vec<Option<usize>> {
     let n = returns.len();
     let mut by_return: Vec<usize> = (0..n).collect();
     by_return.sort_by(|&a, &b| returns[b].total_cmp(&returns[a]).then(a.cmp(&b)));
@@ -115,7 +132,7 @@ pub fn near_frontier_pick(
         let k = ((u[q] * count as f64) as u32).min(count - 1);
         out[q] = Some(by_return[counts.select(k)]);
     }
-    Ok(out)
+    out
 }
 
 /// Algorithm 4 with the spread source: κ_i and ρ_i drawn as the listing draws them (the
@@ -129,11 +146,13 @@ pub fn augment_near(
     seed: u64,
 ) -> Result<Vec<Augment>> {
     check_samples(n_samples)?;
+    check_delta(delta)?;
     let frontier = Frontier::new(returns, costs)?;
     let draws = draws(&frontier, returns, n_samples, seed);
     let kappas: Vec<f64> = draws.iter().map(|d| d.kappa).collect();
     let u: Vec<f64> = draws.iter().map(|d| d.u).collect();
-    let sources = near_frontier_pick(returns, costs, &kappas, &u, delta)?;
+    // The draws are finite κ in [c_min, c_max) and u in [0, 1): no check to repeat.
+    let sources = pick(&frontier, returns, costs, &kappas, &u, delta);
     Ok(draws
         .iter()
         .zip(sources)

@@ -46,17 +46,18 @@ class ValueFunctions(Protocol):
 
 def _arrays_and_steps_left(
     dataset: Mapping[str, Any], algo: Baseline, units: Units, tail: Literal["error", "open"]
-) -> tuple[dict[str, np.ndarray], np.ndarray | None]:
+) -> tuple[dict[str, np.ndarray], np.ndarray | None, Trajectories | None]:
     """The validated arrays the critics read (with the costs for `timed`), and (for
-    `horizon`, `timed`) the steps left per row."""
+    `horizon`, `timed`) the steps left per row and the trajectory index."""
     check_units(units)
     keys = ("observations", "actions", "terminals", "timeouts")
     arrays = check_arrays(dataset, keys + (("costs",) if units == "timed" else ()))
     check_dims(arrays, algo.obs_dim, algo.act_dim, "the critic checkpoint")
     if units == "literal":
-        return arrays, None
-    _, remaining, _ = Trajectories.of(arrays, tail=tail).positions()
-    return arrays, remaining
+        return arrays, None, None
+    index = Trajectories.of(arrays, tail=tail)
+    _, remaining, _ = index.positions()
+    return arrays, remaining, index
 
 
 def _factor(remaining: np.ndarray | None, gamma: float, *, runs_past_end: bool) -> Any:
@@ -108,13 +109,11 @@ class LagrangianCritics:
         tail: Literal["error", "open"] = "error",
     ) -> tuple[np.ndarray, np.ndarray]:
         """Q_r(s_t, a_t), Q_c(s_t, a_t) for every step and κ in RTG/CTG units, [m, N]."""
-        arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
+        arrays, remaining, index = _arrays_and_steps_left(dataset, self.algo, units, tail)
         f_r = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=False)
         f_c = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=True)
-        if units == "timed":  # the cost critic read with each trajectory's own cost timing
-            index = Trajectories.of(arrays, tail=tail)
-            costs = np.asarray(arrays["costs"], np.float32)[: index.n_steps]
-            f_c = timed_factor(costs, index.offsets, self.cfg.baselines.gamma, f_c)
+        if units == "timed" and index is not None:  # the cost critic by its trajectory's timing
+            f_c = timed_factor(arrays["costs"], index.offsets, self.cfg.baselines.gamma, f_c)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"])
         return (
             to_rtg_units(q_r, scale=self.cfg.baselines.mlp_reward_scale, units=units, factor=f_r),
@@ -172,7 +171,7 @@ class CQLValues:
         tail: Literal["error", "open"] = "error",
     ) -> tuple[np.ndarray, np.ndarray]:
         """(V(s_t) [1, N] in RTG units, zeros [1, N])."""
-        arrays, remaining = _arrays_and_steps_left(dataset, self.algo, units, tail)
+        arrays, remaining, _ = _arrays_and_steps_left(dataset, self.algo, units, tail)
         factor = _factor(remaining, self.cfg.baselines.gamma, runs_past_end=False)
         v = self.raw_v(arrays["observations"])[None]
         q_r = to_rtg_units(v, scale=self.cfg.baselines.mlp_reward_scale, units=units, factor=factor)

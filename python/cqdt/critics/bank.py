@@ -113,8 +113,7 @@ class CriticBank:
                 remaining, ends_terminal, self.config.gamma, self.config.bootstrap_timeouts
             )
             if units == "timed":
-                costs = np.asarray(arrays["costs"], np.float32)[: index.n_steps]
-                factor_c = timed_factor(costs, index.offsets, self.config.gamma, factor_r)
+                factor_c = timed_factor(arrays["costs"], index.offsets, self.config.gamma, factor_r)
         q_r, q_c = self.raw_q(arrays["observations"], arrays["actions"], batch_size)
         return (
             to_rtg_units(q_r, scale=self.config.reward_scale, units=units, factor=factor_r),

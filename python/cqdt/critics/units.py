@@ -56,11 +56,11 @@ def timed_factor(
     costs: np.ndarray, offsets: np.ndarray, gamma: float, horizon: np.ndarray
 ) -> np.ndarray:
     """C_t / C_t^γ per step (see the module docstring), `horizon` where no cost remains;
-    float64 [N]."""
+    float64 [N], N = offsets[-1] (rows of `costs` past the last trajectory are not read)."""
     from cqdt import _relabel
 
-    c = np.ascontiguousarray(costs, dtype=np.float32)
     o = np.ascontiguousarray(offsets, dtype=np.int64)
+    c = np.ascontiguousarray(np.asarray(costs)[: int(o[-1])], dtype=np.float32)
     plain = _relabel.discounted_returns_to_go(c, o, 1.0)
     disc = _relabel.discounted_returns_to_go(c, o, float(gamma))
     ok = (disc > 0) & (plain > 0)
