@@ -1,4 +1,4 @@
-"""The diagnostic measures of benchmarks/label_mass.py and benchmarks/cost_timing.py against
+"""The diagnostic measures of benchmarks/label_mass.py, label_band.py and cost_timing.py against
 hand-worked answers: they are the evidence docs/RESULTS.md cites for where CQDT's cost comes
 from and why its κ selection under-reads DroneRun's costs."""
 
@@ -24,6 +24,7 @@ def _load(name: str) -> ModuleType:
 
 
 LM = _load("label_mass")
+LB = _load("label_band")
 CT = _load("cost_timing")
 
 # Five output trajectories: labels at t = 0, what their actions really cost, their raw
@@ -43,6 +44,27 @@ def test_label_mass_by_hand() -> None:
     assert got["dear_share_of_mass"] == pytest.approx(1 / 4)
     assert got["mean_true_cost"] == pytest.approx((2 * 5 + 40 + 8) / 4)
     assert (got["trajectories"], got["dear_trajectories"]) == (4, 1)
+
+
+def test_label_band_rows_by_hand() -> None:
+    true_return = np.array([510.0, 250.0, 300.0, 480.0, 200.0])
+    w = W / W.sum()
+    band = (C0 >= 8.0) & (C0 <= 10.0)  # trajectories 1, 2, 4 (weights 1, 1, 0 of 8)
+    got = LB.band_rows(R0, true_return, TRUE, w, band, 300.0)
+    assert got["rows"] == 3
+    assert got["mass"] == pytest.approx(2 / 8)
+    assert got["rtg_label"] == pytest.approx((460 + 300) / 2)  # weight 0 counts for nothing
+    assert got["true_return"] == pytest.approx((250 + 300) / 2)
+    assert got["true_cost"] == pytest.approx((40 + 8) / 2)
+    # raw return below 300: trajectory 1 (weight 1) and 4 (weight 0); 300 itself is not below
+    assert got["mass_true_return_below_poor"] == pytest.approx(1 / 8)
+    assert LB.band_rows(R0, true_return, TRUE, w, np.zeros(5, bool), 300.0) == {
+        "rows": 0,
+        "mass": 0.0,
+    }
+    only_unweighted = np.array([False, False, False, False, True])
+    assert LB.band_rows(R0, true_return, TRUE, w, only_unweighted, 300.0)["mass"] == 0.0
+    assert LB.parse_value("0.1") == 0.1 and LB.parse_value("near") == "near"
 
 
 def test_near_query_mass_counts_raw_trajectories_not_copies() -> None:
