@@ -57,7 +57,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--num-envs", type=int, default=10, help="envs stepped together")
     parser.add_argument("--device", default="cpu", help="torch device for the policy")
-    parser.add_argument("--out", default=None, help="write results JSON (and a PNG) here")
+    parser.add_argument(
+        "--out",
+        default=None,
+        help="write OUT.json and OUT.png (a .json or .png suffix of OUT is replaced)",
+    )
 
 
 def run_targets(
@@ -85,6 +89,17 @@ def run_targets(
     cfg = cfg.replace(**changes)
     dataset = run_dataset(run, cfg) if cfg.eval.eval_targets == "frontier" else None
     return evaluation_targets(cfg, task, dataset)
+
+
+def output_paths(out: str) -> tuple[Path, Path]:
+    """The JSON and PNG files `--out OUT` writes: OUT with its `.json` or `.png` suffix
+    swapped, else OUT with both appended, so a run name with a dot in it (`...-0.3-k120-s0`)
+    keeps all of its name instead of losing what follows the dot."""
+    path = Path(out)
+    stem = path.with_suffix("") if path.suffix.lower() in (".json", ".png") else path
+    if not stem.name:
+        raise ConfigError(f"--out {out!r} names a folder, not a file")
+    return stem.with_name(stem.name + ".json"), stem.with_name(stem.name + ".png")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -123,18 +138,16 @@ def main(args: argparse.Namespace) -> int:
             f"{r['norm_cost']:6.3f} ± {r['norm_cost_std']:5.3f}"
         )
     if args.out:
-        out = Path(args.out)
+        json_path, png_path = output_paths(args.out)
         payload = {
             "runs": [str(r) for r in args.runs],
             "episodes": args.episodes,
             "seeds_per_run": args.seeds,
             "results": rows,
         }
-        atomic_write_text(out.with_suffix(".json"), json.dumps(payload, indent=2))
+        atomic_write_text(json_path, json.dumps(payload, indent=2))
         from cqdt.plots import plot_target_sweep
 
         kappa = None if args.sweep or len(rows) != 1 else rows[0]["kappa"]
-        plot_target_sweep(
-            {"policy": rows}, out.with_suffix(".png"), kappa=kappa, title=task.name if task else ""
-        )
+        plot_target_sweep({"policy": rows}, png_path, kappa=kappa, title=task.name if task else "")
     return 0
