@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from cqdt.pipeline import prepare
+from cqdt.pipeline import prepare, sampling_weights
 from cqdt.presets import preset
 from cqdt.relabeled import KIND_AUGMENTED, KIND_ORIGINAL, KIND_RELABELED
-from cqdt.sampler import trajectory_weights
 
 
 def band_rows(
@@ -94,13 +93,7 @@ def main() -> None:
             **extra,
         )
         table = prepare(cfg, Path(tmp), quiet=True).relabeled
-    scheme = cfg.optim.sample_weights
-    raw = (
-        None
-        if scheme == "none"
-        else trajectory_weights(table, scheme, basis=cfg.optim.weights_basis)
-    )
-    w = np.ones(table.n_traj) if raw is None else np.asarray(raw, dtype=np.float64)
+    w = sampling_weights(table, cfg)
     w = w / w.sum()
     r0, c0 = table.initial_returns(), table.initial_costs()
     true_cost = table.true_costs()

@@ -36,10 +36,9 @@ from typing import Any
 import numpy as np
 
 from cqdt.data.tasks import get_task
-from cqdt.pipeline import prepare
+from cqdt.pipeline import prepare, sampling_weights
 from cqdt.presets import preset
 from cqdt.relabeled import KIND_AUGMENTED, RelabeledDataset
-from cqdt.sampler import trajectory_weights
 from cqdt.train import evaluation_targets
 
 RECIPES: dict[str, tuple[str, dict[str, Any]]] = {
@@ -161,12 +160,7 @@ def main() -> None:
             )
             table = prepare(cfg, Path(tmp), quiet=True).relabeled
             true_cost = table.true_costs()
-            scheme = cfg.optim.sample_weights
-            w = (
-                np.ones(table.n_traj)
-                if scheme == "none"
-                else trajectory_weights(table, scheme, basis=cfg.optim.weights_basis)
-            )
+            w = sampling_weights(table, cfg)
             label_c0, label_r0 = table.initial_costs(), table.initial_returns()
             # The run's own R* (Table 1's protocol: one return target for every κ).
             target = evaluation_targets(cfg, get_task(args.task))[0][0]
@@ -181,7 +175,7 @@ def main() -> None:
             negative = float(w[label_c0 < 0].sum() / w.sum())  # bins the data never had
             report["recipes"][name] = {
                 "trajectories": table.n_traj,
-                "weights": scheme,
+                "weights": cfg.optim.sample_weights,
                 "negative_label_mass": negative,
                 "target_return": target,
                 "augmented": int(augmented.sum()),

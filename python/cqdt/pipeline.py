@@ -38,6 +38,7 @@ from cqdt.presets import TrainConfig
 
 if TYPE_CHECKING:
     from cqdt.relabel import CtgFloor
+    from cqdt.relabeled import RelabeledDataset
 
 log = logging.getLogger(__name__)
 
@@ -357,17 +358,31 @@ def prepare(
     return TrainingData(task, dataset, relabeled, critics_dir, stats, data_hash)
 
 
+def _weights_option(cfg: TrainConfig) -> Any:
+    """The config's `sample_weights` as the sampler takes it ("none": None, uniform)."""
+    scheme = cfg.optim.sample_weights
+    return None if scheme == "none" else scheme
+
+
+def sampling_weights(relabeled: RelabeledDataset, cfg: TrainConfig) -> np.ndarray:
+    """The per-trajectory weights `make_sampler`'s sampler draws with for `cfg` (ones where
+    it draws uniformly), unnormalized: what the diagnostics read the training mass from."""
+    from cqdt.sampler import trajectory_weights
+
+    w = trajectory_weights(relabeled, _weights_option(cfg), basis=cfg.optim.weights_basis)
+    return np.ones(relabeled.n_traj) if w is None else np.asarray(w, dtype=np.float64)
+
+
 def make_sampler(data: TrainingData, cfg: TrainConfig, seed: int) -> Any:
     """A `SequenceSampler` over the relabeled data with the config's weights and windows."""
     from cqdt.sampler import SequenceSampler
 
     opt = cfg.optim
-    weights = None if opt.sample_weights == "none" else opt.sample_weights
     return SequenceSampler(
         data.relabeled,
         cfg.model.seq_len,
         seed=seed,
-        weights=weights,
+        weights=_weights_option(cfg),
         window=opt.window,
         weights_basis=opt.weights_basis,
     )
