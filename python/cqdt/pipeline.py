@@ -265,6 +265,7 @@ def relabel_for_task(
     seed: int,
     ctg_floor: CtgFloor = "none",
     keep_unchanged: bool = True,
+    max_kappa_error: float = 0.0,
     pf_samples: int | None = None,
     augment_percent: float | None = None,
     near_delta: float | None = None,
@@ -285,14 +286,15 @@ def relabel_for_task(
         pf_samples=pf_samples,
         pf_options=pf_options(task, method, augment_percent, near_delta),
         keep_unchanged=keep_unchanged,
+        max_kappa_error=max_kappa_error,
         seed=seed,
         tail=tail,
     )
 
 
 def check_relabel_rule(cfg: TrainConfig) -> None:
-    """The relabel rule's options (`separate`, `ctg_floor`) change CQDT's Algorithm 2 only:
-    refuse them elsewhere, before any critic is trained."""
+    """The relabel rule's options (`separate`, `ctg_floor`, `max_kappa_error`) change CQDT's
+    Algorithm 2 only: refuse them elsewhere, before any critic is trained."""
     from cqdt.relabel import CTG_FLOORS
 
     rel = cfg.relabel
@@ -302,6 +304,13 @@ def check_relabel_rule(cfg: TrainConfig) -> None:
         raise ConfigError(f"ctg_floor: expected one of {CTG_FLOORS}, got {rel.ctg_floor!r}")
     if rel.ctg_floor != "none" and cfg.algo != "cqdt":
         raise ConfigError("--ctg-floor bounds CQDT's joint relabel: it applies to --algo cqdt only")
+    gate = rel.max_kappa_error
+    if not (math.isfinite(gate) and gate >= 0):
+        raise ConfigError(f"max_kappa_error must be finite and >= 0, got {gate}")
+    if gate > 0 and cfg.algo != "cqdt":
+        raise ConfigError(
+            "--max-kappa-error gates CQDT's joint relabel: it applies to --algo cqdt only"
+        )
 
 
 def prepare(
@@ -349,6 +358,7 @@ def prepare(
         method=method,
         ctg_floor=rel.ctg_floor,
         keep_unchanged=rel.keep_unchanged,
+        max_kappa_error=rel.max_kappa_error,
         augment_percent=rel.augment_percent,
         near_delta=rel.near_delta,
         seed=cfg.seed,

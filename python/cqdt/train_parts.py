@@ -41,6 +41,11 @@ class RelabelConfig:
         "how low the cost critic may count in Algorithm 2 (cqdt only; a deviation): none as "
         "published, zero = max(Q_c, 0), own = max(Q_c, the trajectory's own cost-to-go)",
     )
+    max_kappa_error: float = field(
+        0.0,
+        "relabel only trajectories whose selected cost critic reads their C_0 within this many "
+        "cost units, |Q_c(s_0, a_0) - C_0| (cqdt only; a deviation; 0: off, as published)",
+    )
     keep_unchanged: bool = field(
         True, "add every relabeled copy (T ∪ {τ'} as a multiset); --no-keep-unchanged: changed only"
     )

@@ -61,6 +61,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="--pf near: the band's depth under PF(kappa) as a share of the return range "
         "(default 0.1)",
     )
+    parser.add_argument(
+        "--max-kappa-error",
+        type=float,
+        default=0.0,
+        help="relabel only trajectories whose selected cost critic reads their C_0 within "
+        "this many cost units (joint/separate; a deviation; 0: off, as published)",
+    )
     parser.add_argument("--pf-samples", type=int, default=None, help="Algorithm 4 draws")
     parser.add_argument(
         "--augment-percent",
@@ -169,6 +176,11 @@ def main(args: argparse.Namespace) -> int:
             "--ctg-floor bounds the cost critic's labels: it needs critics and "
             "--mode joint or separate"
         )
+    if args.max_kappa_error != 0 and mode not in ("joint", "separate"):
+        raise ConfigError(
+            "--max-kappa-error gates the relabel by its cost critic: it needs critics and "
+            "--mode joint or separate"
+        )
     out = relabel_for_task(
         task,
         data,
@@ -177,6 +189,7 @@ def main(args: argparse.Namespace) -> int:
         mode=mode,
         method=args.pf,
         ctg_floor=args.ctg_floor,
+        max_kappa_error=args.max_kappa_error,
         pf_samples=args.pf_samples,
         augment_percent=share,
         near_delta=args.near_delta,
