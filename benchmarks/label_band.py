@@ -97,7 +97,7 @@ def main() -> None:
     w = w / w.sum()
     r0, c0 = table.initial_returns(), table.initial_costs()
     true_cost = table.true_costs()
-    true_return = np.asarray(table.rtg_labels[table.offsets[table.source]])
+    true_return = table.true_returns()
     in_band = (c0 >= lo) & (c0 <= hi)
     report = {
         "task": args.task,

@@ -151,3 +151,41 @@ def test_from_relabeled_reads_the_label_set_not_the_kind() -> None:
     got = LM.from_relabeled(table, W, picked)
     assert got == {"copies": 2, "mass": pytest.approx((1.0 + 4.0) / 8)}
     assert LM.from_relabeled(table, W, np.zeros(5, bool)) == {"copies": 0, "mass": 0.0}
+
+
+KE = _load("kappa_error")
+
+
+def test_kappa_error_groups_by_hand() -> None:
+    import cqdt
+
+    # A: r = [1, 1], c = [1, 1]; B: r = [0, 0], c = [5, 5]. Row 0 reads A's start exactly,
+    # B's closest row is 1 (6 against C_0 = 10: error 4). Both rows fire at step 1.
+    d = {
+        "observations": np.zeros((4, 2), np.float32),
+        "actions": np.zeros((4, 1), np.float32),
+        "rewards": np.array([1, 1, 0, 0], np.float32),
+        "costs": np.array([1, 1, 5, 5], np.float32),
+        "terminals": np.array([0, 1, 0, 1], bool),
+        "timeouts": np.zeros(4, bool),
+    }
+    q_r = np.array([[0, 3, 0, 3], [0, 3, 0, 3]], np.float32)
+    q_c = np.array([[2, 0.5, 3, 0.5], [5, 0.5, 6, 0.5]], np.float32)
+    table = cqdt.relabel_dataset(d, q_r, q_c, pf_method="none")
+    rows = KE.per_trajectory(table, q_c)
+    np.testing.assert_array_equal(rows["kappa"], [0, 1])
+    np.testing.assert_allclose(rows["error"], [0, 4])
+    np.testing.assert_array_equal(rows["rtg_label"], [4, 3])  # 1 + 3, 0 + 3
+    np.testing.assert_array_equal(rows["ctg_label"], [1.5, 5.5])  # 1 + 0.5, 5 + 0.5
+    np.testing.assert_array_equal(rows["changed"], [True, True])
+    # B is poor (return 0 < 1) and lands in the band [5, 6]; A is the other relabeled one.
+    got = KE.groups(rows, (5.0, 6.0), 1.0, [3.0, 5.0], 2)
+    assert (got["trajectories"], got["relabeled"]) == (2, 2)
+    assert got["poor_in_band"]["trajectories"] == 1
+    assert got["poor_in_band"]["raw_cost"] == [10, 10, 10]
+    assert got["poor_in_band"]["kappa_histogram"] == [0, 1]
+    assert got["other_relabeled"]["kappa_histogram"] == [1, 0]
+    assert got["kept_by_gate"] == {
+        "3.0": {"poor_in_band": 0, "other": 1},
+        "5.0": {"poor_in_band": 1, "other": 1},
+    }

@@ -85,6 +85,11 @@ class RelabeledDataset:
         the core's own suffix sum, so a copy and its original read the same number."""
         return np.asarray(self.ctg_labels[self.offsets[self.source]])
 
+    def true_returns(self) -> np.ndarray:
+        """Episode return of the raw trajectory each output trajectory copies: label set 0's
+        RTG at its first step (`true_costs`' twin)."""
+        return np.asarray(self.rtg_labels[self.offsets[self.source]])
+
     def labels(self, j: int) -> tuple[np.ndarray, np.ndarray]:
         """The full (RTG, CTG) label sequences of output trajectory `j`."""
         if not 0 <= j < self.n_traj:
