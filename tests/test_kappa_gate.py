@@ -131,3 +131,20 @@ def test_pipeline_forwards_the_gate():
         None, d, q_r, q_c, mode="joint", method="none", seed=0, max_kappa_error=3.0
     )
     assert out.stats["kappa_gated"] == 1 and out.stats["relabeled_trajectories"] == 1
+
+
+def test_relabel_command_takes_the_gate(capsys):
+    import json
+
+    from cqdt.cli import main
+
+    assert main(["relabel", "--demo", "4000", "--max-kappa-error", "2"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    # the demo's noisy oracle critics miss 2 of its 20 trajectories by more than 2
+    assert stats["max_kappa_error"] == 2.0 and stats["kappa_gated"] > 0
+    assert stats["relabeled_trajectories"] == stats["trajectories_in"] - stats["kappa_gated"]
+    # no cost critic to gate by: refused with the reason
+    assert (
+        main(["relabel", "--demo", "4000", "--mode", "reward_only", "--max-kappa-error", "2"]) == 2
+    )
+    assert "--max-kappa-error" in capsys.readouterr().err
