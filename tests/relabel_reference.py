@@ -135,3 +135,22 @@ def near_pick_ref(returns, costs, kappa, u, delta):
     ]
     cand.sort(key=lambda i: (-float(returns[i]), i))
     return cand[min(int(u * len(cand)), len(cand) - 1)]
+
+
+def two_trajectories_kappa_case():
+    """A hand-worked κ-selection case. A: r = [1, 1], c = [1, 1] (C_0 = 2); B: r = [0, 0],
+    c = [5, 5] (C_0 = 10). Critic row 0 reads A's start exactly (error 0); B's closest is
+    row 1 (6 against 10, error 4). Both rows fire at step 1 of both trajectories, so
+    Algorithm 2 gives A R' = [1 + 3, 1], C' = [1 + 0.5, 1] and B R' = [0 + 3, 0],
+    C' = [5 + 0.5, 5]. Returns (dataset, q_r, q_c)."""
+    d = {
+        "observations": np.zeros((4, 2), np.float32),
+        "actions": np.zeros((4, 1), np.float32),
+        "rewards": np.array([1, 1, 0, 0], np.float32),
+        "costs": np.array([1, 1, 5, 5], np.float32),
+        "terminals": np.array([0, 1, 0, 1], bool),
+        "timeouts": np.zeros(4, bool),
+    }
+    q_r = np.array([[0, 3, 0, 3], [0, 3, 0, 3]], np.float32)
+    q_c = np.array([[2, 0.5, 3, 0.5], [5, 0.5, 6, 0.5]], np.float32)
+    return d, q_r, q_c

@@ -159,18 +159,10 @@ KE = _load("kappa_error")
 def test_kappa_error_groups_by_hand() -> None:
     import cqdt
 
-    # A: r = [1, 1], c = [1, 1]; B: r = [0, 0], c = [5, 5]. Row 0 reads A's start exactly,
-    # B's closest row is 1 (6 against C_0 = 10: error 4). Both rows fire at step 1.
-    d = {
-        "observations": np.zeros((4, 2), np.float32),
-        "actions": np.zeros((4, 1), np.float32),
-        "rewards": np.array([1, 1, 0, 0], np.float32),
-        "costs": np.array([1, 1, 5, 5], np.float32),
-        "terminals": np.array([0, 1, 0, 1], bool),
-        "timeouts": np.zeros(4, bool),
-    }
-    q_r = np.array([[0, 3, 0, 3], [0, 3, 0, 3]], np.float32)
-    q_c = np.array([[2, 0.5, 3, 0.5], [5, 0.5, 6, 0.5]], np.float32)
+    from relabel_reference import two_trajectories_kappa_case
+
+    # A (C_0 = 2) read exactly by row 0; B (C_0 = 10) by row 1 with error 4 (see the case).
+    d, q_r, q_c = two_trajectories_kappa_case()
     table = cqdt.relabel_dataset(d, q_r, q_c, pf_method="none")
     rows = KE.per_trajectory(table, q_c)
     np.testing.assert_array_equal(rows["kappa"], [0, 1])

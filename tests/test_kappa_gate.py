@@ -16,24 +16,13 @@ from relabel_reference import (
     relabel_all_ref,
     rtg_ref,
     select_kappa_ref,
+    two_trajectories_kappa_case,
 )
 
 
 def _two_trajectories() -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """A: r = [1, 1], c = [1, 1] (C_0 = 2); B: r = [0, 0], c = [5, 5] (C_0 = 10).
-    Critic row 0 reads A's start exactly (error 0); B's closest is row 1 (6 against 10,
-    error 4). Both rows fire at step 1 of both trajectories."""
-    d = {
-        "observations": np.zeros((4, 2), np.float32),
-        "actions": np.zeros((4, 1), np.float32),
-        "rewards": np.array([1, 1, 0, 0], np.float32),
-        "costs": np.array([1, 1, 5, 5], np.float32),
-        "terminals": np.array([0, 1, 0, 1], bool),
-        "timeouts": np.zeros(4, bool),
-    }
-    q_r = np.array([[0, 3, 0, 3], [0, 3, 0, 3]], np.float32)
-    q_c = np.array([[2, 0.5, 3, 0.5], [5, 0.5, 6, 0.5]], np.float32)
-    return d, q_r, q_c
+    """The hand-worked case of `relabel_reference.two_trajectories_kappa_case`."""
+    return two_trajectories_kappa_case()
 
 
 def _relabeled_labels(out, j):
