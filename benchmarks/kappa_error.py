@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from cqdt.kappa_gate import selection_error
 from cqdt.relabeled import KIND_ORIGINAL, KIND_RELABELED
 
 
@@ -42,7 +43,7 @@ def per_trajectory(table: Any, q_c: np.ndarray) -> dict[str, np.ndarray]:
         "raw_return": raw_r,
         "raw_cost": raw_c,
         "kappa": kappa,
-        "error": np.abs(q_c[kappa, starts].astype(np.float64) - raw_c),
+        "error": selection_error(q_c, kappa, starts, raw_c),
         "rtg_label": r0,
         "ctg_label": c0,
         "changed": (r0 != raw_r) | (c0 != raw_c),

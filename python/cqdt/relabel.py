@@ -19,6 +19,7 @@ from cqdt import _relabel
 from cqdt._arrays import check_finite, integer, matrix, threads, vector
 from cqdt.data.trajectories import Trajectories
 from cqdt.errors import InvalidDatasetError
+from cqdt.kappa_gate import check_kappa_error, gate_by_kappa_error
 from cqdt.relabeled import KIND_AUGMENTED, KIND_ORIGINAL, KIND_RELABELED, RelabeledDataset
 
 __all__ = [
@@ -124,54 +125,6 @@ def check_ctg_floor(ctg_floor: object) -> None:
         raise InvalidDatasetError(f"ctg_floor: expected one of {CTG_FLOORS}, got {ctg_floor!r}")
 
 
-def check_kappa_error(max_kappa_error: object, mode: str) -> None:
-    """`max_kappa_error`: a finite number >= 0, and > 0 only where a cost critic is read."""
-    try:
-        value = float(max_kappa_error)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise InvalidDatasetError(
-            f"max_kappa_error: expected a number, got {max_kappa_error!r}"
-        ) from None
-    if not (math.isfinite(value) and value >= 0):
-        raise InvalidDatasetError(f"max_kappa_error: must be finite and >= 0, got {value}")
-    if value > 0 and mode not in ("joint", "separate"):
-        raise InvalidDatasetError(
-            f"max_kappa_error gates the joint relabel by its cost critic: it needs mode "
-            f"'joint' or 'separate', not {mode!r}"
-        )
-
-
-def gate_by_kappa_error(
-    rtg_labels: np.ndarray,
-    ctg_labels: np.ndarray,
-    q_c: np.ndarray,
-    kappa: np.ndarray,
-    changed: np.ndarray,
-    offsets: np.ndarray,
-    max_error: float,
-) -> np.ndarray:
-    """Undo Algorithm 2 (in place) on the trajectories no critic describes, and return them.
-
-    A deviation. κ selection picks the closest cost critic even when none is close: a
-    trajectory that costs more than any κ-policy is read by the loosest critic, whose Q_r
-    at its early states then lifts a poor trajectory's RTG (generated DroneRun: 69
-    trajectories of median return 79 relabeled to about 405, RESULTS.md). Here a trajectory
-    whose selected critic misses its C_0 by more than `max_error`, |Q_c[κ*](s_0, a_0) − C_0|
-    > max_error in CTG units, keeps its plain labels in the relabeled half of the
-    [plain | relabeled] buffers, and its `changed` count becomes 0.
-    """
-    n = offsets[-1]
-    starts, lengths = offsets[:-1], np.diff(offsets)
-    error = np.abs(q_c[kappa, starts].astype(np.float64) - ctg_labels[starts])
-    gated: np.ndarray = error > max_error
-    steps = np.repeat(gated, lengths)
-    for labels in (rtg_labels, ctg_labels):
-        relabeled = labels[n:]
-        relabeled[steps] = labels[:n][steps]
-    changed[gated] = 0
-    return gated
-
-
 def select_kappa(q_c_first: Any, cost_returns: Any) -> np.ndarray:
     """Algorithm 1 line 8: per trajectory, argmin over critics of |Q_c[κ](s_0,a_0) − C_0|.
 
@@ -264,7 +217,7 @@ def relabel_dataset(
     `NEAR_PF_DEFAULTS`), "osrl" (OSRL's CDT augmentation, `pf_options` as in
     `OSRL_PF_DEFAULTS`), or "none" (Ablation ②). `keep_unchanged=False`
     skips relabeled copies no step of which changed. `max_kappa_error` > 0 (a deviation,
-    `gate_by_kappa_error`; 0: off, as published) keeps the plain labels of every trajectory
+    `cqdt.kappa_gate`; 0: off, as published) keeps the plain labels of every trajectory
     whose selected cost critic misses its C_0 by more than that. Seeded and thread-count
     independent.
     """
@@ -282,7 +235,7 @@ def relabel_dataset(
         )
     if pf_method not in PF_METHODS:
         raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}; choose from {PF_METHODS}")
-    check_kappa_error(max_kappa_error, mode)
+    gate = check_kappa_error(max_kappa_error, mode)
     if tail not in ("error", "drop"):
         raise InvalidDatasetError(f"tail: expected 'error' or 'drop', got {tail!r}")
     obs = matrix("observations", dataset["observations"], np.float32)
@@ -326,11 +279,9 @@ def relabel_dataset(
         rtg_labels, ctg_labels, kappa, changed = _relabel.label_trajectories(
             rewards, costs, qr, qc, offsets, mode, nt, ctg_floor
         )
-        if float(max_kappa_error) > 0:
-            gated = gate_by_kappa_error(
-                rtg_labels, ctg_labels, qc, kappa, changed, offsets, float(max_kappa_error)
-            )
-            stats.update(max_kappa_error=float(max_kappa_error), kappa_gated=int(gated.sum()))
+        if gate > 0:
+            gated = gate_by_kappa_error(rtg_labels, ctg_labels, qc, kappa, changed, offsets, gate)
+            stats.update(max_kappa_error=gate, kappa_gated=int(gated.sum()))
     # Finite rewards can still sum past float32's range: such labels would be inf.
     check_finite("rewards (a trajectory's suffix sum overflows float32)", rtg_labels, nt)
     check_finite("costs (a trajectory's suffix sum overflows float32)", ctg_labels, nt)
