@@ -171,3 +171,40 @@ def test_joint_relabel_names_the_non_finite_array():
         args[name] = bad
         with pytest.raises(E, match=rf"{name}: non-finite.*index 2"):
             cqdt.joint_relabel(args["rewards"], args["costs"], args["q_r"], args["q_c"], [0, 4])
+
+
+# One value away from off per option of cqdt.relabel.COST_CRITIC_OPTIONS: a new option
+# that reads the cost critic must be added here, and is then refused at every layer.
+COST_CRITIC_SETTINGS = {"ctg_floor": "own", "max_kappa_error": 5.0}
+
+
+def test_every_cost_critic_option_has_a_setting_here():
+    from cqdt.relabel import COST_CRITIC_OPTIONS
+
+    assert set(COST_CRITIC_SETTINGS) == set(COST_CRITIC_OPTIONS)
+
+
+@pytest.mark.parametrize("name", sorted(COST_CRITIC_SETTINGS))
+def test_cost_critic_options_need_a_cost_critic(name, capsys):
+    """Refused without a joint or separate relabel by relabel_dataset, by TrainConfig
+    outside CQDT and by `cqdt relabel` without critics; allowed with one."""
+    from cqdt.cli import main
+    from cqdt.errors import ConfigError
+    from cqdt.pipeline import check_relabel_rule
+    from cqdt.presets import TrainConfig
+
+    value = COST_CRITIC_SETTINGS[name]
+    d = _d()
+    n = d["rewards"].shape[0]
+    q = np.zeros((1, n), np.float32)
+    for mode in ("reward_only", "none"):
+        with pytest.raises(E, match=f"{name}=.* needs mode 'joint' or 'separate', not '{mode}'"):
+            cqdt.relabel_dataset(d, q, q, mode=mode, **{name: value})
+    cqdt.relabel_dataset(d, q, q, mode="joint", **{name: value})
+    check_relabel_rule(TrainConfig(algo="cqdt").replace(**{name: value}))
+    for algo in ("cdt", "qdt"):
+        with pytest.raises(ConfigError, match=f"--{name.replace('_', '-')} .* --algo cqdt only"):
+            check_relabel_rule(TrainConfig(algo=algo).replace(**{name: value}))
+    flag = f"--{name.replace('_', '-')}"
+    assert main(["relabel", "--demo", "2000", "--mode", "reward_only", flag, str(value)]) == 2
+    assert f"{flag} " in capsys.readouterr().err

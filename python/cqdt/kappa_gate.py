@@ -24,9 +24,9 @@ def selection_error(
     return out
 
 
-def check_kappa_error(max_kappa_error: object, mode: str) -> float:
-    """`max_kappa_error` as a float: a finite number >= 0, and > 0 only where a cost critic
-    is read."""
+def check_kappa_error(max_kappa_error: object) -> float:
+    """`max_kappa_error` as a float: a finite number >= 0 (where it may be set is
+    `cqdt.relabel.COST_CRITIC_OPTIONS`'s rule)."""
     try:
         value = float(max_kappa_error)  # type: ignore[arg-type]
     except (TypeError, ValueError):
@@ -35,11 +35,6 @@ def check_kappa_error(max_kappa_error: object, mode: str) -> float:
         ) from None
     if not (math.isfinite(value) and value >= 0):
         raise InvalidDatasetError(f"max_kappa_error: must be finite and >= 0, got {value}")
-    if value > 0 and mode not in ("joint", "separate"):
-        raise InvalidDatasetError(
-            f"max_kappa_error gates the joint relabel by its cost critic: it needs mode "
-            f"'joint' or 'separate', not {mode!r}"
-        )
     return value
 
 

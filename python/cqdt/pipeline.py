@@ -295,21 +295,21 @@ def relabel_for_task(
 def check_relabel_rule(cfg: TrainConfig) -> None:
     """The relabel rule's options (`separate`, `ctg_floor`, `max_kappa_error`) change CQDT's
     Algorithm 2 only: refuse them elsewhere, before any critic is trained."""
-    from cqdt.relabel import CTG_FLOORS
+    from cqdt.relabel import CTG_FLOORS, cost_critic_options_set
 
     rel = cfg.relabel
     if rel.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
     if rel.ctg_floor not in CTG_FLOORS:
         raise ConfigError(f"ctg_floor: expected one of {CTG_FLOORS}, got {rel.ctg_floor!r}")
-    if rel.ctg_floor != "none" and cfg.algo != "cqdt":
-        raise ConfigError("--ctg-floor bounds CQDT's joint relabel: it applies to --algo cqdt only")
     gate = rel.max_kappa_error
     if not (math.isfinite(gate) and gate >= 0):
         raise ConfigError(f"max_kappa_error must be finite and >= 0, got {gate}")
-    if gate > 0 and cfg.algo != "cqdt":
+    in_use = cost_critic_options_set(ctg_floor=rel.ctg_floor, max_kappa_error=gate)
+    if in_use and cfg.algo != "cqdt":
+        name, _, what = in_use[0]
         raise ConfigError(
-            "--max-kappa-error gates CQDT's joint relabel: it applies to --algo cqdt only"
+            f"--{name.replace('_', '-')} {what} in CQDT's relabel: it applies to --algo cqdt only"
         )
 
 

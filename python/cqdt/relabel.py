@@ -42,6 +42,15 @@ CTG_FLOORS: tuple[CtgFloor, ...] = ("none", "zero", "own")
 PFMethod = Literal["paper", "near", "osrl", "none"]
 PF_METHODS: tuple[PFMethod, ...] = ("paper", "near", "osrl", "none")
 
+#: The relabel options that read Algorithm 2's cost critic, each with its off value and
+#: what it does. They need a joint or separate relabel: `relabel_dataset`, `cqdt relabel`
+#: and `TrainConfig` refuse them elsewhere (`cost_critic_options_set`), each in its own words.
+COST_CRITIC_OPTIONS: dict[str, tuple[object, str]] = {
+    "ctg_floor": ("none", "bounds the cost critic's labels"),
+    "max_kappa_error": (0.0, "gates the relabel by its cost critic"),
+}
+COST_CRITIC_MODES: tuple[Mode, ...] = ("joint", "separate")
+
 #: OSRL's CDT augmentation defaults (osrl.md §1.8); per-task values live in TaskSpec.
 OSRL_PF_DEFAULTS: dict[str, float] = {
     "deg": 4,
@@ -123,6 +132,15 @@ def check_ctg_floor(ctg_floor: object) -> None:
     """Refuse an unknown `ctg_floor` with the choices named."""
     if ctg_floor not in CTG_FLOORS:
         raise InvalidDatasetError(f"ctg_floor: expected one of {CTG_FLOORS}, got {ctg_floor!r}")
+
+
+def cost_critic_options_set(**values: object) -> list[tuple[str, object, str]]:
+    """(name, value, what it does) of each `COST_CRITIC_OPTIONS` entry set away from off."""
+    return [
+        (name, value, COST_CRITIC_OPTIONS[name][1])
+        for name, value in values.items()
+        if value != COST_CRITIC_OPTIONS[name][0]
+    ]
 
 
 def select_kappa(q_c_first: Any, cost_returns: Any) -> np.ndarray:
@@ -228,14 +246,15 @@ def relabel_dataset(
     if mode not in ("joint", "separate", "reward_only", "none"):
         raise InvalidDatasetError(f"mode: unknown {mode!r}")
     check_ctg_floor(ctg_floor)
-    if ctg_floor != "none" and mode not in ("joint", "separate"):
+    gate = check_kappa_error(max_kappa_error)
+    in_use = cost_critic_options_set(ctg_floor=ctg_floor, max_kappa_error=gate)
+    if in_use and mode not in COST_CRITIC_MODES:
+        name, value, what = in_use[0]
         raise InvalidDatasetError(
-            f"ctg_floor={ctg_floor!r} bounds the cost critic's labels: it needs mode 'joint' "
-            f"or 'separate', not {mode!r}"
+            f"{name}={value!r} {what}: it needs mode 'joint' or 'separate', not {mode!r}"
         )
     if pf_method not in PF_METHODS:
         raise InvalidDatasetError(f"pf_method: unknown {pf_method!r}; choose from {PF_METHODS}")
-    gate = check_kappa_error(max_kappa_error, mode)
     if tail not in ("error", "drop"):
         raise InvalidDatasetError(f"tail: expected 'error' or 'drop', got {tail!r}")
     obs = matrix("observations", dataset["observations"], np.float32)

@@ -151,6 +151,7 @@ def _task(args: argparse.Namespace) -> Any:
 
 def main(args: argparse.Namespace) -> int:
     from cqdt.pipeline import check_augment_percent, relabel_for_task
+    from cqdt.relabel import COST_CRITIC_MODES, cost_critic_options_set
 
     q_r: Any = None
     q_c: Any = None
@@ -171,15 +172,13 @@ def main(args: argparse.Namespace) -> int:
     if args.near_delta is not None and args.pf != "near":
         raise ConfigError("--near-delta sets the band of --pf near: use it with --pf near")
     mode = args.mode if q_r is not None else "none"
-    if args.ctg_floor != "none" and mode not in ("joint", "separate"):
+    in_use = cost_critic_options_set(
+        ctg_floor=args.ctg_floor, max_kappa_error=float(args.max_kappa_error)
+    )
+    if in_use and mode not in COST_CRITIC_MODES:
+        name, _, what = in_use[0]
         raise ConfigError(
-            "--ctg-floor bounds the cost critic's labels: it needs critics and "
-            "--mode joint or separate"
-        )
-    if args.max_kappa_error != 0 and mode not in ("joint", "separate"):
-        raise ConfigError(
-            "--max-kappa-error gates the relabel by its cost critic: it needs critics and "
-            "--mode joint or separate"
+            f"--{name.replace('_', '-')} {what}: it needs critics and --mode joint or separate"
         )
     out = relabel_for_task(
         task,
