@@ -20,11 +20,6 @@ from relabel_reference import (
 )
 
 
-def _two_trajectories() -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
-    """The hand-worked case of `relabel_reference.two_trajectories_kappa_case`."""
-    return two_trajectories_kappa_case()
-
-
 def _relabeled_labels(out, j):
     rows = np.flatnonzero((out.kind == KIND_RELABELED) & (out.source == j))
     return out.labels(int(rows[0]))
@@ -34,7 +29,7 @@ def _relabeled_labels(out, j):
     ("gate", "b_relabeled"), [(0.0, True), (5.0, True), (4.0, True), (3.0, False)]
 )
 def test_hand_worked_gate(gate, b_relabeled):
-    d, q_r, q_c = _two_trajectories()
+    d, q_r, q_c = two_trajectories_kappa_case()
     out = cqdt.relabel_dataset(d, q_r, q_c, pf_method="none", max_kappa_error=gate)
     # A (error 0) is relabeled at any gate: R'[0] = 1 + 3, C'[0] = 1 + 0.5.
     rt, ct = _relabeled_labels(out, 0)
@@ -90,13 +85,13 @@ def test_random_gate_matches_reference(seed):
 
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), "x"])
 def test_bad_gate_is_refused(bad):
-    d, q_r, q_c = _two_trajectories()
+    d, q_r, q_c = two_trajectories_kappa_case()
     with pytest.raises(InvalidDatasetError, match="max_kappa_error"):
         cqdt.relabel_dataset(d, q_r, q_c, max_kappa_error=bad)
 
 
 def test_gate_needs_the_joint_relabel():
-    d, q_r, q_c = _two_trajectories()
+    d, q_r, q_c = two_trajectories_kappa_case()
     with pytest.raises(InvalidDatasetError, match="max_kappa_error"):
         cqdt.relabel_dataset(d, q_r[:1], q_c[:1], mode="reward_only", max_kappa_error=1.0)
 
@@ -115,7 +110,7 @@ def test_train_config_refuses_gate_outside_cqdt():
 def test_pipeline_forwards_the_gate():
     from cqdt.pipeline import relabel_for_task
 
-    d, q_r, q_c = _two_trajectories()
+    d, q_r, q_c = two_trajectories_kappa_case()
     out = relabel_for_task(
         None, d, q_r, q_c, mode="joint", method="none", seed=0, max_kappa_error=3.0
     )

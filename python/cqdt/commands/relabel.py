@@ -172,9 +172,7 @@ def main(args: argparse.Namespace) -> int:
     if args.near_delta is not None and args.pf != "near":
         raise ConfigError("--near-delta sets the band of --pf near: use it with --pf near")
     mode = args.mode if q_r is not None else "none"
-    in_use = cost_critic_options_set(
-        ctg_floor=args.ctg_floor, max_kappa_error=float(args.max_kappa_error)
-    )
+    in_use = cost_critic_options_set(ctg_floor=args.ctg_floor, max_kappa_error=args.max_kappa_error)
     if in_use and mode not in COST_CRITIC_MODES:
         name, _, what = in_use[0]
         raise ConfigError(
