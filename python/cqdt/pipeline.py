@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 
 from cqdt.data.tasks import TaskSpec, get_task
-from cqdt.errors import ConfigError
+from cqdt.errors import ConfigError, InvalidDatasetError
 from cqdt.presets import TrainConfig
 
 if TYPE_CHECKING:
@@ -295,16 +295,17 @@ def relabel_for_task(
 def check_relabel_rule(cfg: TrainConfig) -> None:
     """The relabel rule's options (`separate`, `ctg_floor`, `max_kappa_error`) change CQDT's
     Algorithm 2 only: refuse them elsewhere, before any critic is trained."""
-    from cqdt.relabel import CTG_FLOORS, cost_critic_options_set
+    from cqdt.kappa_gate import check_kappa_error
+    from cqdt.relabel import check_ctg_floor, cost_critic_options_set
 
     rel = cfg.relabel
     if rel.separate and cfg.algo != "cqdt":
         raise ConfigError("--separate (Ablation 1) applies to --algo cqdt only")
-    if rel.ctg_floor not in CTG_FLOORS:
-        raise ConfigError(f"ctg_floor: expected one of {CTG_FLOORS}, got {rel.ctg_floor!r}")
-    gate = rel.max_kappa_error
-    if not (math.isfinite(gate) and gate >= 0):
-        raise ConfigError(f"max_kappa_error must be finite and >= 0, got {gate}")
+    try:  # the relabel layer's own value rules, raised here as a configuration error
+        check_ctg_floor(rel.ctg_floor)
+        gate = check_kappa_error(rel.max_kappa_error)
+    except InvalidDatasetError as err:
+        raise ConfigError(f"TrainConfig.{err}") from None
     in_use = cost_critic_options_set(ctg_floor=rel.ctg_floor, max_kappa_error=gate)
     if in_use and cfg.algo != "cqdt":
         name, _, what = in_use[0]
